@@ -1,0 +1,155 @@
+"""Write rosbag2 recordings of FRI-like streams with ``rosbags`` (no rclpy, no ``ros2 bag``).
+
+Used by the simulator's headless recording, by the recorder node (which hands over the CDR
+bytes rclpy already serialised) and by tests that need small real bags.
+
+A bag is written into ``<path>.partial`` and renamed to ``<path>`` when it is closed, so a
+crashed run never leaves something that looks like a finished recording.
+"""
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+from typing import Sequence
+
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore
+
+from cf_recognition.errors import DatasetError
+
+TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+
+WRENCH_TYPE = 'geometry_msgs/msg/WrenchStamped'
+POSE_TYPE = 'geometry_msgs/msg/PoseStamped'
+LABEL_TYPE = 'std_msgs/msg/String'
+
+#: default topic names as they appear in a bag (fully qualified, like ``ros2 bag record``)
+WRENCH_TOPIC = '/fri/wrench'
+POSE_TOPIC = '/fri/pose'
+LABEL_TOPIC = '/sim/contact_formation'
+
+#: frame ids of the FRI-like streams: wrench in the tool frame, pose of the tool in the base frame
+WRENCH_FRAME = 'tool'
+POSE_FRAME = 'base'
+
+STORAGES = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
+
+_Time = TYPESTORE.types['builtin_interfaces/msg/Time']
+_Header = TYPESTORE.types['std_msgs/msg/Header']
+_Vector3 = TYPESTORE.types['geometry_msgs/msg/Vector3']
+_Wrench = TYPESTORE.types['geometry_msgs/msg/Wrench']
+_WrenchStamped = TYPESTORE.types[WRENCH_TYPE]
+_Point = TYPESTORE.types['geometry_msgs/msg/Point']
+_Quaternion = TYPESTORE.types['geometry_msgs/msg/Quaternion']
+_Pose = TYPESTORE.types['geometry_msgs/msg/Pose']
+_PoseStamped = TYPESTORE.types[POSE_TYPE]
+_String = TYPESTORE.types[LABEL_TYPE]
+
+
+def _header(stamp_ns: int, frame_id: str):
+    sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    return _Header(stamp=_Time(sec=sec, nanosec=nanosec), frame_id=frame_id)
+
+
+def wrench_cdr(stamp_ns: int, wrench: Sequence[float], frame_id: str = WRENCH_FRAME) -> bytes:
+    """CDR bytes of a WrenchStamped; ``wrench`` is (fx, fy, fz, tx, ty, tz) in N and N m."""
+    f = [float(v) for v in wrench]
+    msg = _WrenchStamped(header=_header(stamp_ns, frame_id),
+                         wrench=_Wrench(force=_Vector3(x=f[0], y=f[1], z=f[2]),
+                                        torque=_Vector3(x=f[3], y=f[4], z=f[5])))
+    return bytes(TYPESTORE.serialize_cdr(msg, WRENCH_TYPE))
+
+
+def pose_cdr(stamp_ns: int, position: Sequence[float], quaternion_xyzw: Sequence[float],
+             frame_id: str = POSE_FRAME) -> bytes:
+    """CDR bytes of a PoseStamped; position in m, quaternion as (x, y, z, w)."""
+    p = [float(v) for v in position]
+    q = [float(v) for v in quaternion_xyzw]
+    msg = _PoseStamped(header=_header(stamp_ns, frame_id),
+                       pose=_Pose(position=_Point(x=p[0], y=p[1], z=p[2]),
+                                  orientation=_Quaternion(x=q[0], y=q[1], z=q[2], w=q[3])))
+    return bytes(TYPESTORE.serialize_cdr(msg, POSE_TYPE))
+
+
+def label_cdr(label: str) -> bytes:
+    """CDR bytes of a std_msgs/String holding a contact-formation label."""
+    return bytes(TYPESTORE.serialize_cdr(_String(data=str(label)), LABEL_TYPE))
+
+
+class BagWriter:
+    """A rosbag2 being written; use as a context manager.
+
+    ``write(topic, msgtype, log_time_ns, cdr)`` stores already serialised messages;
+    ``write_fri_sample`` stores one FRI-like sample (label first, then wrench and pose, all
+    with log time = the sample's stamp, so a reader's zero-order hold on log time gives each
+    sample its own label).
+    """
+
+    def __init__(self, path: str | Path, storage: str = 'mcap', overwrite: bool = False):
+        if storage not in STORAGES:
+            raise DatasetError(f'unknown bag storage {storage!r}: use one of {sorted(STORAGES)}')
+        self.path = Path(path)
+        self.partial = self.path.with_name(self.path.name + '.partial')
+        if self.path.exists() and not overwrite:
+            raise DatasetError(f'{self.path} exists: choose another output or remove it')
+        if self.partial.exists():
+            shutil.rmtree(self.partial)
+        self._writer = Writer(self.partial, version=9, storage_plugin=STORAGES[storage])
+        self._writer.open()
+        self._connections: dict[str, object] = {}
+        self._overwrite = overwrite
+        self.counts: dict[str, int] = {}
+        self.closed = False
+
+    def connection(self, topic: str, msgtype: str):
+        conn = self._connections.get(topic)
+        if conn is None:
+            conn = self._writer.add_connection(topic, msgtype, typestore=TYPESTORE)
+            self._connections[topic] = conn
+            self.counts[topic] = 0
+        return conn
+
+    def write(self, topic: str, msgtype: str, log_time_ns: int, cdr: bytes | memoryview) -> None:
+        self._writer.write(self.connection(topic, msgtype), int(log_time_ns), cdr)
+        self.counts[topic] += 1
+
+    def write_fri_sample(self, stamp_ns: int, wrench: Sequence[float], position: Sequence[float],
+                         quaternion_xyzw: Sequence[float], label: str | None = None, *,
+                         wrench_topic: str = WRENCH_TOPIC, pose_topic: str = POSE_TOPIC,
+                         label_topic: str = LABEL_TOPIC, wrench_frame: str = WRENCH_FRAME,
+                         pose_frame: str = POSE_FRAME) -> None:
+        if label is not None:
+            self.write(label_topic, LABEL_TYPE, stamp_ns, label_cdr(label))
+        self.write(wrench_topic, WRENCH_TYPE, stamp_ns, wrench_cdr(stamp_ns, wrench, wrench_frame))
+        self.write(pose_topic, POSE_TYPE, stamp_ns,
+                   pose_cdr(stamp_ns, position, quaternion_xyzw, pose_frame))
+
+    def close(self) -> Path:
+        """Finish the bag and move it to its final name; returns that path."""
+        if self.closed:
+            return self.path
+        self._writer.close()
+        self.closed = True
+        if self.path.exists() and self._overwrite:
+            shutil.rmtree(self.path)
+        self.partial.rename(self.path)
+        return self.path
+
+    def abort(self) -> None:
+        """Drop the partial bag (after an error nothing half-written is left behind)."""
+        if not self.closed:
+            try:
+                self._writer.close()
+            finally:
+                self.closed = True
+                shutil.rmtree(self.partial, ignore_errors=True)
+
+    def __enter__(self) -> 'BagWriter':
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None or exc_type is KeyboardInterrupt:
+            # An interrupted recording keeps what it has: close it so it stays readable.
+            self.close()
+        else:
+            self.abort()

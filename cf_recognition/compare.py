@@ -1,0 +1,204 @@
+"""``cf-recognition compare``: the paper's Tables 1 and 2, EM-GMM against its rivals on the same data.
+
+Every method is trained on the same samples of ``--train`` (read once with
+:func:`cf_recognition.dataset.load_dataset`, features from one :class:`FeatureExtractor` fitted
+on the training quaternions) and scored on ``--test`` (the paper's second run of task A) and,
+optionally, on ``--test-b`` (task B, with models trained on task A only: the paper's
+sequence-independence test, Figures 6-7).
+
+* CSR (classification success rate) = share of test samples whose predicted CF equals the
+  ground truth; samples labelled ``other`` are dropped by the reader as in training, and a test
+  CF the training data never saw counts as an error (and is named in the output).
+* Training time = wall time of ``fit(X, labels)`` on the extracted features (reading and
+  feature extraction excluded, the same for every method), BLAS limited to one thread.
+
+The paper's own figures (Intel i5-2540, C++) are printed beside ours; single-Gaussian Bayes
+(Eq. 8) and the product-t-norm CFC have no paper figure. A method that fails (scikit-learn
+missing for SGB, a singular fit, ...) is reported in its row; the others still run.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from dataclasses import asdict, dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+from cf_recognition.errors import CFRecognitionError
+
+HELP = ('train EM-GMM and the paper\'s baselines (GS-FCA, SGB, CFC, single-Gaussian Bayes) on '
+        'the same bags and print Table 1 (CSR) and Table 2 (training time) beside the paper\'s')
+
+#: the paper's Table 1 (CSR, fraction) and Table 2 (training time, s), task A
+PAPER_FIGURES: dict[str, tuple[float | None, float | None]] = {
+    'EM-GMM': (0.951, 55.384),
+    'GS-FCA': (0.924, 692.758),
+    'SGB': (0.812, 270.088),
+    'CFC': (0.385, 0.003),
+    'CFC (product)': (None, None),
+    'Gaussian Bayes': (None, None),
+}
+
+#: what a method's fit or predict may raise that is reported in its row instead of aborting
+METHOD_ERRORS = (CFRecognitionError, np.linalg.LinAlgError, ValueError)
+
+
+@dataclass
+class MethodResult:
+    """One row of the comparison; ``csr``/``csr_b`` are fractions, None when not measured."""
+
+    method: str
+    csr: float | None = None
+    csr_b: float | None = None
+    train_s: float | None = None
+    paper_csr: float | None = None
+    paper_train_s: float | None = None
+    error: str | None = None
+
+
+def method_factories(n_components: int = 3) -> dict[str, Callable[[], object]]:
+    """Method name -> zero-argument constructor of an unfitted classifier, in table order."""
+    from cf_recognition.baselines import CFC, GSFCA, SGB, GaussianBayes
+    from cf_recognition.classifier import CFClassifier
+    return {
+        'EM-GMM': lambda: CFClassifier(n_components=n_components),
+        'GS-FCA': GSFCA,
+        'SGB': SGB,
+        'CFC': lambda: CFC(t_norm='min'),
+        'CFC (product)': lambda: CFC(t_norm='product'),
+        'Gaussian Bayes': GaussianBayes,
+    }
+
+
+def classification_success_rate(predicted: np.ndarray, truth: np.ndarray) -> float:
+    """Share of samples with ``predicted == truth`` (both (n,) str); NaN for no samples."""
+    if len(truth) == 0:
+        return math.nan
+    return float(np.mean(np.asarray(predicted) == np.asarray(truth)))
+
+
+def compare_methods(X: np.ndarray, labels: np.ndarray, tests: dict[str, tuple[np.ndarray,
+                    np.ndarray]], factories: dict[str, Callable[[], object]]
+                    ) -> list[MethodResult]:
+    """Fit each method on (X, labels), time the fit, and score it on every test set.
+
+    Args:
+        X, labels: training features (n, n_features) and CF labels (n,).
+        tests: ``{'csr': (X_test, labels_test), 'csr_b': (...)}`` — the keys name the
+            MethodResult field that receives each CSR.
+        factories: from :func:`method_factories` (or any subset of it).
+    """
+    results = []
+    with threadpool_limits(limits=1, user_api='blas'):
+        for name, make in factories.items():
+            paper_csr, paper_s = PAPER_FIGURES.get(name, (None, None))
+            row = MethodResult(name, paper_csr=paper_csr, paper_train_s=paper_s)
+            try:
+                clf = make()
+                start = time.perf_counter()
+                clf.fit(X, labels)
+                row.train_s = time.perf_counter() - start
+                for field, (X_test, labels_test) in tests.items():
+                    setattr(row, field,
+                            classification_success_rate(clf.predict(X_test), labels_test))
+            except METHOD_ERRORS as err:
+                row.error = f'{type(err).__name__}: {err}'
+            results.append(row)
+    return results
+
+
+def _fmt(value: float | None, spec: str, scale: float = 1.0) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return '-'
+    return format(value * scale, spec)
+
+
+def format_tables(results: Sequence[MethodResult], has_test_b: bool) -> str:
+    """The paper's Table 1 (CSR, %) and Table 2 (training time, s) side by side, as text."""
+    name_w = max(len('method'), *(len(r.method) for r in results))
+    head2 = (f'{"method":<{name_w}}  {"test":>8}  {"paper":>7}  {"test-b":>8}'
+             f'    {"ours":>9}  {"paper":>9}')
+    head1 = f'{"":{name_w}}  {"Table 1: CSR (%)":<27}    Table 2: training time (s)'
+    lines = [head1, head2, '-' * len(head2)]
+    for r in results:
+        if r.error is not None:
+            ours_a = ours_b = ours_t = 'failed'
+        else:
+            ours_a = _fmt(r.csr, '.2f', 100)
+            ours_b = _fmt(r.csr_b, '.2f', 100) if has_test_b else '-'
+            ours_t = _fmt(r.train_s, '.3f')
+        lines.append(f'{r.method:<{name_w}}  {ours_a:>8}  {_fmt(r.paper_csr, ".1f", 100):>7}  '
+                     f'{ours_b:>8}    {ours_t:>9}  {_fmt(r.paper_train_s, ".3f"):>9}')
+    lines += ['test: the --test bags (paper: a second run of task A)',
+              'test-b: the --test-b bags, models trained on --train only (paper: task B, the '
+              'sequence-independence test)',
+              'paper: KUKA LWR data, Intel i5-2540 2.6 GHz, C++; ours: this machine, fit time '
+              'only (features precomputed), 1 BLAS thread']
+    for r in results:
+        if r.error is not None:
+            lines.append(f'{r.method} failed: {r.error}')
+    return '\n'.join(lines)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('--train', nargs='+', required=True, metavar='BAG',
+                        help='bags to train every method on (e.g. a task A run)')
+    parser.add_argument('--test', nargs='+', required=True, metavar='BAG',
+                        help='bags to measure CSR on (e.g. a second task A run)')
+    parser.add_argument('--test-b', nargs='+', metavar='BAG', default=None,
+                        help='bags of another task sequence (task B): CSR of the models trained '
+                             'on --train only (the sequence-independence test)')
+    parser.add_argument('--components', type=int, default=3,
+                        help='Gaussian components per CF of the EM-GMM (default 3)')
+    parser.add_argument('--json', action='store_true',
+                        help='print one JSON object: {method: {csr, csr_b, train_s, paper_csr, '
+                             'paper_train_s, error}} (CSRs as fractions)')
+
+
+def _unknown_labels(labels: np.ndarray, known: Sequence[str]) -> dict[str, int]:
+    names, counts = np.unique(labels, return_counts=True)
+    return {str(n): int(c) for n, c in zip(names, counts) if n not in set(known)}
+
+
+def run(args: argparse.Namespace) -> int:
+    from cf_recognition.dataset import load_dataset
+    from cf_recognition.features import FeatureExtractor
+
+    progress = sys.stderr.isatty() and not args.json
+    train = load_dataset(args.train, progress=progress)
+    extractor = FeatureExtractor.fitted(train.quaternion)
+
+    def features(dataset):
+        return extractor.transform(dataset.wrench, dataset.position, dataset.quaternion)
+
+    tests = {}
+    test = load_dataset(args.test, progress=progress)
+    tests['csr'] = (features(test), test.labels)
+    if args.test_b:
+        test_b = load_dataset(args.test_b, progress=progress)
+        tests['csr_b'] = (features(test_b), test_b.labels)
+    X = features(train)
+    train_labels = sorted(set(train.labels.tolist()))
+    results = compare_methods(X, train.labels, tests, method_factories(args.components))
+
+    if args.json:
+        print(json.dumps({r.method: {k: v for k, v in asdict(r).items() if k != 'method'}
+                          for r in results}, indent=2))
+        return 0
+    counts = ', '.join(f'{k} {v}' for k, v in sorted(train.label_counts().items()))
+    print(f'train: {len(train)} samples from {len(args.train)} bag(s) ({counts})')
+    print(f'test: {len(test)} samples' + (f'; test-b: {len(test_b)} samples' if args.test_b
+                                          else ''))
+    for name, (_, labels) in tests.items():
+        unknown = _unknown_labels(labels, train_labels)
+        if unknown:
+            print(f'note: {"test-b" if name == "csr_b" else "test"} holds CFs the training data '
+                  f'lacks, counted as errors: {unknown}')
+    print()
+    print(format_tables(results, bool(args.test_b)))
+    return 0

@@ -1,0 +1,117 @@
+"""``cf-recognition simulate``: run a task headless, as fast as it goes, into a rosbag2.
+
+    cf-recognition simulate --task A --seed 7 --out run_a7 [--storage mcap|sqlite3] [--no-progress]
+
+The bag holds ``/fri/wrench`` (geometry_msgs/WrenchStamped, frame ``tool``), ``/fri/pose``
+(geometry_msgs/PoseStamped, frame ``base``) and ``/sim/contact_formation`` (std_msgs/String),
+one of each per 10 ms sample, all with log time = the sample's stamp (simulated time from 0).
+"""
+from __future__ import annotations
+
+import argparse
+import itertools
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from cf_recognition.bagio import STORAGES, BagWriter
+from cf_sim_bridge.sim import LwrCornerSim
+from cf_sim_bridge.tasks import available_tasks
+
+HELP = 'simulate a task (A, B, short or a task YAML) headless and record it to a rosbag2'
+
+
+@dataclass
+class RecordStats:
+    """What ``simulate_to_bag`` wrote and how fast."""
+
+    path: Path
+    task: str
+    seed: int
+    samples: int
+    sim_s: float
+    wall_s: float
+    arm_contact_samples: int
+    max_true_force_n: float
+    label_counts: dict[str, int] = field(default_factory=dict)
+    #: the labels as (label, number of consecutive samples), in order
+    label_runs: list[tuple[str, int]] = field(default_factory=list)
+
+    @property
+    def realtime_factor(self) -> float:
+        return self.sim_s / self.wall_s if self.wall_s > 0 else float('inf')
+
+
+class _Progress:
+    """A one-line progress bar on stderr, redrawn at most 5 times a second."""
+
+    def __init__(self, total: int, stream=sys.stderr, width: int = 30):
+        self.total, self.stream, self.width = max(total, 1), stream, width
+        self.t0 = time.perf_counter()
+        self._last = 0.0
+
+    def update(self, done: int, sim_s: float, final: bool = False) -> None:
+        now = time.perf_counter()
+        if not final and now - self._last < 0.2:
+            return
+        self._last = now
+        frac = min(done / self.total, 1.0)
+        filled = int(round(frac * self.width))
+        wall = now - self.t0
+        rate = sim_s / wall if wall > 0 else 0.0
+        self.stream.write(f'\r[{"#" * filled}{"." * (self.width - filled)}] {100 * frac:5.1f}% '
+                          f'{sim_s:6.1f} s simulated, {rate:4.1f}x real time')
+        if final:
+            self.stream.write('\n')
+        self.stream.flush()
+
+
+def simulate_to_bag(task, seed: int, out, storage: str = 'mcap', progress: bool = False,
+                    overwrite: bool = False) -> RecordStats:
+    """Simulate one run of ``task`` with ``seed`` into the rosbag2 directory ``out``."""
+    out = Path(out)
+    t0 = time.perf_counter()
+    labels: list[str] = []
+    with LwrCornerSim(task, seed) as sim:
+        bar = _Progress(sim.n_samples) if progress else None
+        with BagWriter(out, storage=storage, overwrite=overwrite) as bag:
+            while (sample := sim.step_sample()) is not None:
+                bag.write_fri_sample(sample.stamp_ns, sample.wrench, sample.position,
+                                     sample.quaternion_xyzw, sample.contact_formation)
+                labels.append(sample.contact_formation)
+                if bar is not None:
+                    bar.update(len(labels), sim.time_s)
+        if bar is not None:
+            bar.update(len(labels), sim.time_s, final=True)
+        st = sim.stats
+        stats = RecordStats(out, sim.task.name, int(seed), st.samples, sim.time_s,
+                            time.perf_counter() - t0, st.arm_contact_samples,
+                            st.max_true_force_n, dict(st.label_counts),
+                            [(k, len(list(g))) for k, g in itertools.groupby(labels)])
+    return stats
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('--task', default='A',
+                        help=f'a shipped task ({", ".join(available_tasks())}) or a task YAML '
+                             'path (default: A)')
+    parser.add_argument('--seed', type=int, default=0, help='run variation and noise (default 0)')
+    parser.add_argument('--out', required=True, help='rosbag2 directory to write')
+    parser.add_argument('--storage', choices=sorted(STORAGES), default='mcap',
+                        help='rosbag2 storage plugin (default: mcap)')
+    parser.add_argument('--overwrite', action='store_true', help='replace an existing bag')
+    parser.add_argument('--no-progress', action='store_true', help='no progress bar on stderr')
+
+
+def run(args: argparse.Namespace) -> int:
+    stats = simulate_to_bag(args.task, args.seed, args.out, storage=args.storage,
+                            progress=not args.no_progress, overwrite=args.overwrite)
+    runs = ' '.join(f'{label}:{n}' for label, n in stats.label_runs)
+    print(f'wrote {stats.path}: task {stats.task}, seed {stats.seed}, {stats.samples} samples, '
+          f'{stats.sim_s:.1f} s simulated in {stats.wall_s:.1f} s '
+          f'({stats.realtime_factor:.1f}x real time)')
+    print(f'max contact force {stats.max_true_force_n:.1f} N; arm-slab contact in '
+          f'{stats.arm_contact_samples} samples')
+    print(f'labels (samples of 10 ms, in order): {runs}')
+    return 0

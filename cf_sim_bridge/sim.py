@@ -1,0 +1,180 @@
+"""The simulator core: one run of a task, stepped one FRI sample (10 ms) at a time.
+
+    sim = LwrCornerSim('A', seed=7)
+    while (sample := sim.step_sample()) is not None:
+        sample.stamp_ns, sample.wrench, sample.position, sample.quaternion_xyzw,
+        sample.contact_formation
+
+Inside a sample period: physics at 1 kHz, the impedance controller at 500 Hz (each torque held
+for two physics steps, re-sent before each because PyBullet clears TORQUE_CONTROL torques after
+a step), the contact wrench read and low-pass filtered at the control rate, and at the end of
+the period the FRI-like measurement and the ground-truth label. The seed draws the run (task
+variation, friction, corner position) and the measurement noise. Same seed, same run.
+
+This module imports no rclpy; ``sim_node`` is its real-time shell, ``record`` its headless one.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import pybullet as pb
+
+from cf_sim_bridge.controller import ImpedanceController, ImpedanceGains
+from cf_sim_bridge.fri import FriEstimator, FriNoiseModel
+from cf_sim_bridge.labeller import VERTEX_TOLERANCE_M, cube_vertices, label_contact_formation
+from cf_sim_bridge.scene import PLANE_NORMALS, CornerScene, SceneConfig, matrix_from_quaternion
+from cf_sim_bridge.tasks import Plan, Task, load_task, realise_task
+
+#: a first guess of the arm's joints (rad) near the corner, from which IK starts
+Q_GUESS = (0.43, 1.1, 0.0, -1.35, -0.75, -0.4, -1.05)
+SAMPLE_PERIOD_NS = 10_000_000
+
+
+@dataclass(frozen=True)
+class FriSample:
+    """One FRI-like sample: estimated external wrench at the tool (fx, fy, fz in N, tx, ty, tz
+    in N m, tool frame), measured tool pose in the base frame (position (3,) m, quaternion (4,)
+    x, y, z, w), the same stamp for both, and the ground-truth contact formation."""
+
+    stamp_ns: int
+    wrench: np.ndarray
+    position: np.ndarray
+    quaternion_xyzw: np.ndarray
+    contact_formation: str
+
+
+@dataclass
+class SimStats:
+    """What a run did, for reports and checks."""
+
+    samples: int = 0
+    arm_contact_samples: int = 0          # samples in which an arm link touched a slab
+    max_true_force_n: float = 0.0
+    label_counts: dict[str, int] = field(default_factory=dict)
+
+
+class LwrCornerSim:
+    """One run of ``task`` ('A', 'B', 'short', a path or a Task) drawn from ``seed``.
+
+    ``step_sample()`` advances 10 ms and returns a FriSample, or None once the task is over.
+    Attributes: ``task``, ``plan`` (the realised set-points), ``duration_s``, ``n_samples``
+    (how many samples the run has), ``stats`` (SimStats), ``time_s`` (simulated time).
+    """
+
+    def __init__(self, task: str | Task, seed: int = 0, *, start_stamp_ns: int = 0,
+                 scene_config: SceneConfig | None = None, gains: ImpedanceGains | None = None,
+                 noise: FriNoiseModel | None = None, control_hz: float = 500.0,
+                 settle_s: float = 0.3):
+        self.task = load_task(task)
+        self.seed = int(seed)
+        base = scene_config or SceneConfig()
+        self.gains = gains or ImpedanceGains()
+        rng = np.random.default_rng(self.seed)
+        plan_rng, noise_rng = (np.random.default_rng(s) for s in rng.integers(0, 2**63, 2))
+        self.plan: Plan = realise_task(self.task, plan_rng, base.corner_m, base.cube_side_m,
+                                       self.gains.translational_stiffness)
+        self.config = SceneConfig(**{**base.__dict__, 'corner_m': self.plan.corner_m,
+                                     'lateral_friction': self.plan.lateral_friction})
+        physics_steps = self.config.physics_hz / control_hz
+        if abs(physics_steps - round(physics_steps)) > 1e-9 or physics_steps < 1:
+            raise ValueError('control_hz must divide physics_hz')
+        self._physics_per_control = int(round(physics_steps))
+        self._control_dt_s = 1.0 / control_hz
+        controls = SAMPLE_PERIOD_NS * 1e-9 * control_hz
+        if abs(controls - round(controls)) > 1e-9:
+            raise ValueError('control_hz must be a multiple of 100 Hz')
+        self._controls_per_sample = int(round(controls))
+        self.duration_s = self.plan.duration_s
+        self.n_samples = int(math.floor(self.duration_s / (SAMPLE_PERIOD_NS * 1e-9) + 1e-9))
+        self.scene = CornerScene(self.config)
+        self._planes_points = np.tile(np.asarray(self.plan.corner_m), (3, 1))
+        q0 = self._initial_joints()
+        self.controller = ImpedanceController(self.scene, self.gains, q0)
+        self.fri = FriEstimator(noise or FriNoiseModel(), noise_rng)
+        self.stats = SimStats()
+        self._start_stamp_ns = int(start_stamp_ns)
+        self._k = 0
+        self.time_s = 0.0
+        self._in_contact = [False, False, False]
+        self._arm_contact = False
+        self._true_force_n = 0.0
+        first = self.plan.segments[0]
+        for _ in range(int(round(settle_s / self._control_dt_s))):
+            self._control_step(first.position_m, first.quaternion_xyzw, filter_wrench=False)
+
+    def _initial_joints(self) -> list[float]:
+        """Joints that put the cube at the first set-point (IK, iterated from Q_GUESS)."""
+        sc = self.scene
+        first = self.plan.segments[0]
+        q = list(Q_GUESS)
+        for _ in range(30):
+            sc.reset_joints(q)
+            q = list(pb.calculateInverseKinematics(
+                sc.robot, sc.cube_link, first.position_m, first.quaternion_xyzw,
+                restPoses=list(Q_GUESS), maxNumIterations=100, residualThreshold=1e-6,
+                physicsClientId=sc.client))
+        sc.reset_joints(q)
+        return q
+
+    def _control_step(self, position_d, quaternion_d, filter_wrench: bool = True) -> None:
+        sc = self.scene
+        c, robot, joints = sc.client, sc.robot, sc.joints
+        tau = self.controller.torques(position_d, quaternion_d)
+        for _ in range(self._physics_per_control):
+            pb.setJointMotorControlArray(robot, joints, pb.TORQUE_CONTROL, forces=tau,
+                                         physicsClientId=c)
+            pb.stepSimulation(physicsClientId=c)
+        wrench_world, self._in_contact, arm = sc.contact_wrench()
+        self._arm_contact = self._arm_contact or arm
+        if filter_wrench:
+            rot = matrix_from_quaternion(sc.cube_pose()[1])
+            wrench_tool = np.concatenate([rot.T @ wrench_world[:3], rot.T @ wrench_world[3:]])
+            self.fri.update(wrench_tool, self._control_dt_s)
+            self._true_force_n = math.sqrt(float(wrench_world[:3] @ wrench_world[:3]))
+
+    def step_sample(self) -> FriSample | None:
+        """Advance one sample period (10 ms); the sample at its end, or None after the task."""
+        if self._k >= self.n_samples:
+            return None
+        self._arm_contact = False
+        dt = self._control_dt_s
+        for _ in range(self._controls_per_sample):
+            pos_d, quat_d, _ = self.plan.setpoint(self.time_s)
+            self._control_step(pos_d, quat_d)
+            self.time_s += dt
+        self._k += 1
+        position, quaternion = self.scene.cube_pose()
+        rot = matrix_from_quaternion(quaternion)
+        vertices = cube_vertices(position, rot, self.config.cube_side_m)
+        label = label_contact_formation(vertices, self._planes_points, PLANE_NORMALS,
+                                        self._in_contact, VERTEX_TOLERANCE_M)
+        wrench, position_meas, quaternion_meas = self.fri.measure(
+            position, quaternion, rot, SAMPLE_PERIOD_NS * 1e-9)
+        st = self.stats
+        st.samples += 1
+        st.arm_contact_samples += int(self._arm_contact)
+        st.max_true_force_n = max(st.max_true_force_n, self._true_force_n)
+        st.label_counts[label] = st.label_counts.get(label, 0) + 1
+        return FriSample(self._start_stamp_ns + self._k * SAMPLE_PERIOD_NS, wrench,
+                         position_meas, quaternion_meas, label)
+
+    @property
+    def true_force_n(self) -> float:
+        """Magnitude of the true contact force at the last control step (N)."""
+        return self._true_force_n
+
+    def expected_cf(self) -> str | None:
+        """The CF the task expects now (None while moving), for checks."""
+        seg = self.plan.setpoint(max(self.time_s - 1e-9, 0.0))[2]
+        return seg.cf if self.time_s >= seg.t_reach_s else None
+
+    def close(self) -> None:
+        self.scene.close()
+
+    def __enter__(self) -> 'LwrCornerSim':
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -1,0 +1,542 @@
+"""``recognizer``: live contact-formation recognition from the FRI wrench and pose streams.
+
+Subscribes ``fri/wrench`` (geometry_msgs/WrenchStamped) and ``fri/pose`` (geometry_msgs/
+PoseStamped) with a sensor-data QoS, pairs them by stamp (:mod:`cf_recognition.pairing`),
+scores each paired sample against every CF of the model in ``model_path`` and publishes
+
+- ``~/contact_formation`` (std_msgs/String): the winning CF (``unknown`` if rejected);
+- ``~/log_likelihoods`` (diagnostic_msgs/DiagnosticArray): log p(x | CF) per CF;
+- ``~/posterior`` (diagnostic_msgs/DiagnosticArray): p(CF | x) per CF (after smoothing if on);
+
+both arrays with ``header.stamp`` = the input wrench's stamp and one KeyValue per CF (key = CF
+label, value = '%.6g'), so ``ros2 topic echo`` alone tells which value is which CF. Every
+``diagnostics_period_s`` it publishes its health on ``/diagnostics``. ``~/reload_model``
+(std_srvs/Trigger) reloads the model file; so does setting ``model_path``.
+
+The hot path is message -> preallocated row -> ``extractor.transform_one`` ->
+``classifier.log_likelihoods_one`` -> publish; the only per-sample checks are finite values,
+the quaternion's norm, the frame id (if one is expected) and the stamp order.
+
+Run: ``ros2 run cf_recognition recognizer --ros-args -p model_path:=model.npz``
+(or ``--params-file config/recognizer.yaml``).
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import PoseStamped, WrenchStamped
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from cf_recognition import model_io
+from cf_recognition.classifier import UNKNOWN
+from cf_recognition.errors import CFRecognitionError, ModelFileError
+from cf_recognition.pairing import (POSE, REJECT_BACKWARDS, REJECT_REPEATED, STREAMS, WRENCH,
+                                    StampPairer)
+from cf_recognition.ros_convert import (INVALID_FRAME_ID, INVALID_NON_FINITE,
+                                        INVALID_UNNORMALISED_QUATERNION,
+                                        INVALID_ZERO_QUATERNION, LabelledValues, key_values,
+                                        read_pose_into, read_wrench_into, stamp_to_ns)
+from cf_recognition.smoothing import StickyHMM
+
+NODE_NAME = 'recognizer'
+WRENCH_TOPIC = 'fri/wrench'
+POSE_TOPIC = 'fri/pose'
+SMOOTHING_CHOICES = ('none', 'hmm')
+INVALID_REASONS = (INVALID_NON_FINITE, INVALID_ZERO_QUATERNION, INVALID_UNNORMALISED_QUATERNION,
+                   INVALID_FRAME_ID, REJECT_BACKWARDS, REJECT_REPEATED)
+#: per-sample processing times kept for the latency percentiles
+LATENCY_WINDOW = 4096
+
+
+class ParameterError(CFRecognitionError, ValueError):
+    """A recognizer parameter value that cannot be used."""
+
+
+@dataclass(frozen=True)
+class Param:
+    """One declared parameter: its default (which fixes its type) and descriptor fields."""
+
+    name: str
+    default: Any
+    description: str
+    read_only: bool = False
+    range: tuple[float, float] | None = None
+    choices: tuple[str, ...] = ()
+
+    def descriptor(self) -> ParameterDescriptor:
+        constraints = f'one of {", ".join(self.choices)}' if self.choices else ''
+        desc = ParameterDescriptor(name=self.name, description=self.description,
+                                   read_only=self.read_only,
+                                   additional_constraints=constraints)
+        if self.range is not None:
+            low, high = self.range
+            if isinstance(self.default, bool):
+                pass
+            elif isinstance(self.default, int):
+                desc.integer_range = [IntegerRange(from_value=int(low), to_value=int(high),
+                                                   step=1)]
+            else:
+                desc.floating_point_range = [FloatingPointRange(
+                    from_value=float(low), to_value=float(high), step=0.0)]
+        return desc
+
+
+#: every parameter of the node; config/recognizer.yaml carries the same defaults
+PARAMETERS: tuple[Param, ...] = (
+    Param('model_path', '', 'Model file written by `cf-recognition train` (.npz). Required. '
+          'Setting it loads the new file; if that fails the change is refused and the old '
+          'model stays.'),
+    Param('pair_tolerance_s', 0.0005, 'Largest wrench/pose stamp difference still paired (s); '
+          '0 = identical stamps only. Keep it below half the sample period.',
+          range=(0.0, 0.5)),
+    Param('stale_timeout_s', 0.5, 'A stream silent for this long is stale: nothing is '
+          'published and /diagnostics says so (s).', range=(0.001, 60.0)),
+    Param('max_pending', 16, 'Messages per stream kept waiting for their partner.',
+          read_only=True, range=(1, 1000)),
+    Param('quaternion_norm_tol', 1e-3, 'Largest | |q| - 1 | of an accepted pose quaternion.',
+          range=(0.0, 0.5)),
+    Param('expected_wrench_frame', '', 'Required header.frame_id of fri/wrench; empty = any.'),
+    Param('expected_pose_frame', '', 'Required header.frame_id of fri/pose; empty = any.'),
+    Param('qos_depth', 10, 'History depth of the sensor-data subscriptions.',
+          read_only=True, range=(1, 1000)),
+    Param('publish_values', True, 'Also publish ~/log_likelihoods and ~/posterior.'),
+    Param('smoothing', 'none', "Temporal smoothing of the posterior: 'none' or 'hmm' (a sticky "
+          'HMM over the CFs).', choices=SMOOTHING_CHOICES),
+    Param('dwell_time_s', 0.2, 'Expected time in one CF, for smoothing=hmm (s).',
+          range=(0.001, 3600.0)),
+    Param('sample_rate_hz', 100.0, 'Rate of the paired samples, for smoothing=hmm (Hz).',
+          range=(0.1, 100000.0)),
+    Param('reject_unknown', False, "Publish 'unknown' when no CF explains the sample (needs a "
+          'model with rejection thresholds).'),
+    Param('diagnostics_period_s', 1.0, 'Period of the /diagnostics status (s).',
+          read_only=True, range=(0.05, 60.0)),
+    Param('warn_throttle_s', 5.0, 'At most one bad-message warning per this many seconds.',
+          range=(0.0, 3600.0)),
+)
+PARAMETER_DEFAULTS = {p.name: p.default for p in PARAMETERS}
+_BY_NAME = {p.name: p for p in PARAMETERS}
+#: parameters whose change needs a new recognition engine (model or its post-processing)
+_ENGINE_PARAMETERS = ('model_path', 'smoothing', 'dwell_time_s', 'sample_rate_hz',
+                      'reject_unknown')
+
+
+def validate_settings(settings: dict[str, Any]) -> None:
+    """Check a complete set of parameter values; raise ParameterError naming the bad one."""
+    for name, value in settings.items():
+        spec = _BY_NAME[name]
+        if spec.choices and value not in spec.choices:
+            raise ParameterError(f'{name}={value!r} is not one of {", ".join(spec.choices)}')
+        if spec.range is not None and not isinstance(value, bool):
+            low, high = spec.range
+            if not (low <= value <= high) or (isinstance(value, float)
+                                                and not math.isfinite(value)):
+                raise ParameterError(f'{name}={value!r} is outside [{low}, {high}]')
+    if not settings['model_path']:
+        raise ParameterError(
+            'parameter model_path is empty: pass --ros-args -p model_path:=MODEL.npz '
+            '(a model written by `cf-recognition train`)')
+
+
+class Engine:
+    """One loaded model and everything built from it for the hot path (swapped as a whole)."""
+
+    def __init__(self, model, path: str, settings: dict[str, Any]) -> None:
+        self.model = model
+        self.path = path
+        self.model_id = str(model.model_id)
+        self.labels = tuple(str(label) for label in model.labels)
+        self.extractor = model.extractor
+        self.classifier = model.classifier
+        self.transform_one = model.extractor.transform_one
+        self.log_likelihoods_one = model.classifier.log_likelihoods_one
+        self.log_prior = np.asarray(model.classifier.log_priors_, dtype=float).tolist()
+        self.smoother = _make_smoother(settings, len(self.labels))
+        #: stamp of the last smoothed sample: the HMM steps over the real gap between samples
+        self.last_stamp_ns: int | None = None
+        self.is_unknown = (_unknown_test(model.classifier, len(self.labels))
+                           if settings['reject_unknown'] else None)
+        self.log_likelihood_msg = LabelledValues('log_likelihoods', self.labels, self.model_id)
+        self.posterior_msg = LabelledValues('posterior', self.labels, self.model_id)
+
+    @classmethod
+    def load(cls, path: str, settings: dict[str, Any]) -> 'Engine':
+        """Load ``path`` and build an engine; ModelFileError/ParameterError on failure."""
+        if not path:
+            raise ParameterError('parameter model_path is empty: pass --ros-args -p '
+                                 'model_path:=MODEL.npz (a model written by `cf-recognition '
+                                 'train`)')
+        if not Path(path).is_file():
+            raise ModelFileError(f'model file {path} does not exist: train one with '
+                                 '`cf-recognition train` or fix model_path')
+        return cls(model_io.load_model(path), path, settings)
+
+    def rebuilt(self, settings: dict[str, Any]) -> 'Engine':
+        """The same model with new post-processing settings."""
+        return Engine(self.model, self.path, settings)
+
+
+def _make_smoother(settings: dict[str, Any], n_cf: int) -> StickyHMM | None:
+    if settings['smoothing'] == 'none':
+        return None
+    return StickyHMM(n_cf, dwell_time_s=settings['dwell_time_s'],
+                     sample_rate_hz=settings['sample_rate_hz'])
+
+
+def _unknown_test(classifier, n_cf: int):
+    """The classifier's ``is_unknown`` (log-likelihoods (1, n_cf) -> bool (1,)), checked."""
+    test = getattr(classifier, 'is_unknown', None)
+    if test is None:
+        raise ParameterError('reject_unknown=true needs a classifier with unknown-CF '
+                             'rejection (is_unknown), which this installation lacks')
+    try:
+        test(np.zeros((1, n_cf)))
+    except CFRecognitionError as err:
+        raise ParameterError(f'reject_unknown=true cannot be used with this model: {err}') \
+            from err
+    return test
+
+
+class RecognizerNode(Node):
+    """The recognizer: see the module docstring. ``kwargs`` go to ``rclpy.node.Node``."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        for spec in PARAMETERS:
+            self.declare_parameter(spec.name, spec.default, spec.descriptor())
+        settings = {spec.name: self.get_parameter(spec.name).value for spec in PARAMETERS}
+        validate_settings(settings)
+        self._settings = settings
+        self._engine = Engine.load(settings['model_path'], settings)
+        self._cf_msg = String()
+        self.current_cf = ''
+
+        depth = settings['max_pending'] + 2
+        self._wrench_rows = np.zeros((depth, 6))
+        self._pose_rows = np.zeros((depth, 7))
+        self._position_views = [row[:3] for row in self._pose_rows]
+        self._quaternion_views = [row[3:] for row in self._pose_rows]
+        self._next_row = [0, 0]
+        self._ring = depth
+        self._pairer = StampPairer(_s_to_ns(settings['pair_tolerance_s']),
+                                   _s_to_ns(settings['stale_timeout_s']),
+                                   max_pending=settings['max_pending'])
+        self._apply_fast_settings(settings)
+
+        # counters for /diagnostics
+        self.processed = 0
+        self.invalid = {reason: [0, 0] for reason in INVALID_REASONS}
+        self._received_at_last_report = [0, 0]
+        self._processed_at_last_report = 0
+        self._last_report_s = time.monotonic()
+        self._latency_ns = np.zeros(LATENCY_WINDOW, dtype=np.int64)
+        self._latency_count = 0
+        self.reloads = 0
+        self.reload_failures = 0
+        self.last_reload_error = ''
+        self._stale_reported: tuple[str, ...] = ()
+
+        sensor_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=settings['qos_depth'],
+                                reliability=ReliabilityPolicy.BEST_EFFORT,
+                                durability=DurabilityPolicy.VOLATILE)
+        self._cf_pub = self.create_publisher(String, '~/contact_formation', 10)
+        self._ll_pub = self.create_publisher(DiagnosticArray, '~/log_likelihoods', 10)
+        self._posterior_pub = self.create_publisher(DiagnosticArray, '~/posterior', 10)
+        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self._wrench_sub = self.create_subscription(WrenchStamped, WRENCH_TOPIC,
+                                                    self._on_wrench, sensor_qos)
+        self._pose_sub = self.create_subscription(PoseStamped, POSE_TOPIC, self._on_pose,
+                                                  sensor_qos)
+        self._reload_srv = self.create_service(Trigger, '~/reload_model', self._on_reload)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self._diag_timer = self.create_timer(settings['diagnostics_period_s'],
+                                             self._publish_diagnostics)
+        self.get_logger().info(
+            f'recognizing {", ".join(self._engine.labels)} with model {self._engine.model_id} '
+            f'from {self._engine.path}; inputs {self._wrench_sub.topic_name}, '
+            f'{self._pose_sub.topic_name}')
+
+    # ----------------------------------------------------------------------------- hot path
+    def _on_wrench(self, msg: WrenchStamped) -> None:
+        start_ns = time.perf_counter_ns()
+        if self._wrench_frame and msg.header.frame_id != self._wrench_frame:
+            self._reject(WRENCH, INVALID_FRAME_ID, msg.header.frame_id)
+            return
+        row = self._next_row[WRENCH]
+        reason = read_wrench_into(msg, self._wrench_rows[row])
+        if reason is not None:
+            self._reject(WRENCH, reason)
+            return
+        stamp = msg.header.stamp
+        pair = self._pairer.add(WRENCH, stamp_to_ns(stamp), (row, stamp))
+        if pair is None:
+            if self._pairer.last_rejection is not None:
+                self._reject(WRENCH, self._pairer.last_rejection)
+            else:
+                self._next_row[WRENCH] = (row + 1) % self._ring
+            return
+        self._next_row[WRENCH] = (row + 1) % self._ring
+        self._recognize(pair.wrench, pair.pose, start_ns)
+
+    def _on_pose(self, msg: PoseStamped) -> None:
+        start_ns = time.perf_counter_ns()
+        if self._pose_frame and msg.header.frame_id != self._pose_frame:
+            self._reject(POSE, INVALID_FRAME_ID, msg.header.frame_id)
+            return
+        row = self._next_row[POSE]
+        reason = read_pose_into(msg, self._pose_rows[row], self._norm_tol)
+        if reason is not None:
+            self._reject(POSE, reason)
+            return
+        pair = self._pairer.add(POSE, stamp_to_ns(msg.header.stamp), row)
+        if pair is None:
+            if self._pairer.last_rejection is not None:
+                self._reject(POSE, self._pairer.last_rejection)
+            else:
+                self._next_row[POSE] = (row + 1) % self._ring
+            return
+        self._next_row[POSE] = (row + 1) % self._ring
+        self._recognize(pair.wrench, pair.pose, start_ns)
+
+    def _recognize(self, wrench_entry: tuple[int, Any], pose_row: int, start_ns: int) -> None:
+        engine = self._engine  # one read: a reload swaps the whole engine between samples
+        wrench_row, stamp = wrench_entry
+        features = engine.transform_one(self._wrench_rows[wrench_row],
+                                        self._position_views[pose_row],
+                                        self._quaternion_views[pose_row])
+        log_likelihood = engine.log_likelihoods_one(features)
+        if engine.smoother is None:
+            log_post = [a + b for a, b in zip(log_likelihood.tolist(), engine.log_prior)]
+        else:
+            stamp_ns = stamp.sec * 1_000_000_000 + stamp.nanosec
+            elapsed_s = (None if engine.last_stamp_ns is None
+                         else (stamp_ns - engine.last_stamp_ns) * 1e-9)
+            engine.last_stamp_ns = stamp_ns
+            log_post = engine.smoother.update(log_likelihood, elapsed_s=elapsed_s).tolist()
+        best = max(log_post)
+        if engine.is_unknown is not None and engine.is_unknown(log_likelihood)[0]:
+            label = UNKNOWN
+        else:
+            label = engine.labels[log_post.index(best)]
+        self._cf_msg.data = label
+        self._cf_pub.publish(self._cf_msg)
+        if self._publish_values:
+            self._ll_pub.publish(engine.log_likelihood_msg.fill(stamp, log_likelihood.tolist()))
+            exp = [math.exp(v - best) for v in log_post]
+            total = sum(exp)
+            self._posterior_pub.publish(engine.posterior_msg.fill(stamp,
+                                                                  [v / total for v in exp]))
+        self.current_cf = label
+        self.processed += 1
+        self._latency_ns[self._latency_count % LATENCY_WINDOW] = (time.perf_counter_ns()
+                                                                  - start_ns)
+        self._latency_count += 1
+
+    def _reject(self, stream: int, reason: str, detail: str = '') -> None:
+        counts = self.invalid[reason]
+        counts[stream] += 1
+        extra = f' {detail!r}' if detail else ''
+        self.get_logger().warning(
+            f'dropped a {STREAMS[stream]} message: {reason}{extra} '
+            f'({counts[stream]} so far; invalid total {self.invalid_total()})',
+            throttle_duration_sec=self._warn_throttle_s)
+
+    # ------------------------------------------------------------------- parameters, reload
+    def _apply_fast_settings(self, settings: dict[str, Any]) -> None:
+        """Copy the live-changeable settings the hot path reads into plain attributes."""
+        self._wrench_frame = settings['expected_wrench_frame']
+        self._pose_frame = settings['expected_pose_frame']
+        self._norm_tol = settings['quaternion_norm_tol']
+        self._publish_values = settings['publish_values']
+        self._warn_throttle_s = settings['warn_throttle_s'] or 1e-9
+
+    def _on_set_parameters(self, params: list) -> SetParametersResult:
+        """The one place where parameter changes are validated (and a new model loaded)."""
+        settings = dict(self._settings)
+        settings.update({p.name: p.value for p in params if p.name in _BY_NAME})
+        changed = {name for name in settings if settings[name] != self._settings[name]}
+        try:
+            validate_settings(settings)
+            engine = None
+            if 'model_path' in changed:
+                engine = Engine.load(settings['model_path'], settings)
+            elif changed & set(_ENGINE_PARAMETERS):
+                engine = self._engine.rebuilt(settings)
+        except CFRecognitionError as err:
+            if 'model_path' in changed:
+                self._reload_failed(settings['model_path'], err)
+            return SetParametersResult(successful=False, reason=str(err))
+        self._settings = settings
+        self._apply_fast_settings(settings)
+        self._pairer.tolerance_ns = _s_to_ns(settings['pair_tolerance_s'])
+        self._pairer.stale_timeout_ns = _s_to_ns(settings['stale_timeout_s'])
+        if engine is not None:
+            self._swap(engine)
+        return SetParametersResult(successful=True)
+
+    def _on_reload(self, request: Trigger.Request, response: Trigger.Response
+                   ) -> Trigger.Response:
+        path = self._settings['model_path']
+        try:
+            engine = Engine.load(path, self._settings)
+        except CFRecognitionError as err:
+            self._reload_failed(path, err)
+            response.success = False
+            response.message = f'reload failed, still using model {self._engine.model_id}: {err}'
+            return response
+        self._swap(engine)
+        response.success = True
+        response.message = (f'loaded model {engine.model_id} ({", ".join(engine.labels)}) '
+                            f'from {path}')
+        return response
+
+    def _swap(self, engine: Engine) -> None:
+        old = self._engine
+        self._engine = engine
+        self.reloads += 1
+        self.last_reload_error = ''
+        self.get_logger().info(f'model {old.model_id} -> {engine.model_id} from {engine.path} '
+                               f'({", ".join(engine.labels)})')
+
+    def _reload_failed(self, path: str, err: Exception) -> None:
+        self.reload_failures += 1
+        self.last_reload_error = f'{path}: {err}'
+        self.get_logger().warning(f'model reload from {path} failed, keeping model '
+                                  f'{self._engine.model_id}: {err}')
+
+    # -------------------------------------------------------------------------- diagnostics
+    def invalid_total(self) -> int:
+        return sum(sum(counts) for counts in self.invalid.values())
+
+    @property
+    def engine(self) -> Engine:
+        """The engine in use (model id, labels, ...)."""
+        return self._engine
+
+    @property
+    def pairer(self) -> StampPairer:
+        return self._pairer
+
+    def latency_percentiles_ms(self) -> tuple[float, float]:
+        """(p50, p99) of the callback processing time over the last samples, in ms."""
+        n = min(self._latency_count, LATENCY_WINDOW)
+        if n == 0:
+            return math.nan, math.nan
+        p50, p99 = np.percentile(self._latency_ns[:n], [50, 99]) * 1e-6
+        return float(p50), float(p99)
+
+    def diagnostic_status(self) -> DiagnosticStatus:
+        """The node's health as one DiagnosticStatus (what /diagnostics carries)."""
+        now_s = time.monotonic()
+        elapsed_s = max(now_s - self._last_report_s, 1e-9)
+        received = list(self._pairer.received)
+        invalid_by_stream = [sum(c[s] for c in self.invalid.values()) for s in (WRENCH, POSE)]
+        arrived = [received[s] + invalid_by_stream[s] for s in (WRENCH, POSE)]
+        rates = [(arrived[s] - self._received_at_last_report[s]) / elapsed_s
+                 for s in (WRENCH, POSE)]
+        output_rate = (self.processed - self._processed_at_last_report) / elapsed_s
+        self._received_at_last_report = arrived
+        self._processed_at_last_report = self.processed
+        self._last_report_s = now_s
+
+        stale = self._pairer.stale_streams()
+        silent = self._pairer.silent_streams()
+        if stale != self._stale_reported and stale:
+            ages = ', '.join(f'{name} silent for {self._pairer.seconds_since_last(s):.2f} s'
+                             for s, name in enumerate(STREAMS) if name in stale)
+            self.get_logger().warning(f'stale input, nothing published: {ages}')
+        self._stale_reported = stale
+        p50, p99 = self.latency_percentiles_ms()
+        engine = self._engine
+
+        level = DiagnosticStatus.OK
+        message = f'recognizing: {self.current_cf or "-"}'
+        if stale:
+            level = DiagnosticStatus.WARN
+            message = f'stale input ({", ".join(stale)}): not publishing'
+        elif silent:
+            level = DiagnosticStatus.WARN
+            topics = {'wrench': self._wrench_sub.topic_name, 'pose': self._pose_sub.topic_name}
+            message = f'waiting for {", ".join(topics[s] for s in silent)}'
+        if self.last_reload_error:
+            level = DiagnosticStatus.WARN
+            message += f'; last model reload failed: {self.last_reload_error}'
+
+        values = [
+            ('contact_formation', self.current_cf),
+            ('model_id', engine.model_id),
+            ('model_path', engine.path),
+            ('labels', ' '.join(engine.labels)),
+            ('wrench_rate_hz', f'{rates[WRENCH]:.1f}'),
+            ('pose_rate_hz', f'{rates[POSE]:.1f}'),
+            ('output_rate_hz', f'{output_rate:.1f}'),
+            ('processed', self.processed),
+            ('invalid', self.invalid_total()),
+        ]
+        values += [(f'invalid_{reason}', sum(counts)) for reason, counts in self.invalid.items()]
+        values += [
+            ('unpaired', sum(self._pairer.unpaired)),
+            ('unpaired_wrench', self._pairer.unpaired[WRENCH]),
+            ('unpaired_pose', self._pairer.unpaired[POSE]),
+            ('stale', ' '.join(stale)),
+            ('stale_dropped', sum(self._pairer.stale_dropped)),
+            ('stream_restarts', sum(self._pairer.restarts)),
+            ('latency_p50_ms', f'{p50:.4f}'),
+            ('latency_p99_ms', f'{p99:.4f}'),
+            ('smoothing', self._settings['smoothing']),
+            ('reject_unknown', self._settings['reject_unknown']),
+            ('reloads', self.reloads),
+            ('reload_failures', self.reload_failures),
+            ('last_reload_error', self.last_reload_error),
+        ]
+        return DiagnosticStatus(level=level, name=f'{self.get_fully_qualified_name()}: '
+                                'contact formation', message=message,
+                                hardware_id=engine.model_id, values=key_values(values))
+
+    def _publish_diagnostics(self) -> None:
+        msg = DiagnosticArray(status=[self.diagnostic_status()])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self._diag_pub.publish(msg)
+
+
+def _s_to_ns(seconds: float) -> int:
+    return int(round(seconds * 1e9))
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``ros2 run cf_recognition recognizer``; returns the exit status."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = RecognizerNode()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
+    except (CFRecognitionError, ParameterException) as err:
+        sys.stderr.write(f'recognizer: error: {err}\n')
+        return 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,33 @@
+# Parameters of the recognizer node (ros2 run cf_recognition recognizer --ros-args
+# --params-file config/recognizer.yaml -p model_path:=MODEL.npz). Defaults equal the node's
+# declared defaults (test_recognizer_node checks); read_only ones cannot change at run time.
+recognizer:
+  ros__parameters:
+    # Model written by `cf-recognition train`. Required. Setting it at run time reloads;
+    # a file that does not load is refused and the old model stays.
+    model_path: ''
+    # Wrench/pose pairing: largest stamp difference (s); keep below half the sample period.
+    pair_tolerance_s: 0.0005
+    # A stream silent this long is stale: nothing is published, /diagnostics says so (s).
+    stale_timeout_s: 0.5
+    # Messages per stream waiting for their partner (read_only).
+    max_pending: 16
+    # Largest | |q| - 1 | of an accepted pose quaternion.
+    quaternion_norm_tol: 0.001
+    # Required frame ids; empty accepts any (the simulator uses 'tool' and 'base').
+    expected_wrench_frame: ''
+    expected_pose_frame: ''
+    # History depth of the sensor-data (best-effort) subscriptions (read_only).
+    qos_depth: 10
+    # Also publish ~/log_likelihoods and ~/posterior (per-CF values).
+    publish_values: true
+    # Temporal smoothing: 'none' (the paper: every sample on its own) or 'hmm'.
+    smoothing: 'none'
+    dwell_time_s: 0.2
+    sample_rate_hz: 100.0
+    # Publish 'unknown' when no CF explains the sample (model with rejection thresholds).
+    reject_unknown: false
+    # Period of the /diagnostics status (s, read_only).
+    diagnostics_period_s: 1.0
+    # At most one bad-message warning per this many seconds.
+    warn_throttle_s: 5.0

@@ -39,6 +39,8 @@ PLANE_NAMES = ('floor', 'wall_x', 'wall_y')
 PLANE_NORMALS = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 
 N_ARM_JOINTS = 7
+#: a contact point without normal force still counts as touching when at most this far apart
+TOUCH_DISTANCE_M = 1.0e-4
 CUBE_LINK_NAME = 'cube'
 #: unit vector, in the cube frame, of the flange axis (link 7's z): the body diagonal whose
 #: far vertex points into the corner (+x, +y, -z) when the cube is not tilted
@@ -214,7 +216,8 @@ class CornerScene:
         """Contact forces on the cube now, from the last step's contact points.
 
         Returns (wrench (6,): force in N and torque in N m about the cube centre, both in the
-        world frame; in_contact (3,) per plane: a contact point with a positive normal force;
+        world frame; in_contact (3,) per plane: whether the cube touches it, i.e. has a
+        contact point with a positive normal force or at most TOUCH_DISTANCE_M apart;
         arm_contact: whether any arm link other than the cube touches a slab).
         """
         c = self.client
@@ -231,6 +234,8 @@ class CornerScene:
                     continue
                 fn = pt[9]
                 if fn <= 0.0:
+                    # touching without load (static friction elsewhere carries the force)
+                    in_contact[k] = in_contact[k] or pt[8] <= TOUCH_DISTANCE_M
                     continue
                 in_contact[k] = True
                 n, f1, d1, f2, d2 = pt[7], pt[10], pt[11], pt[12], pt[13]

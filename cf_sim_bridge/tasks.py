@@ -56,7 +56,7 @@ DEFAULT_VARIATION: dict[str, object] = {
     'hold_scale': [0.8, 1.25],               # factor on hold durations, per waypoint
     'force_scale': [0.7, 1.4],               # factor on all force set-points of a run
     'force_jitter': 0.1,                     # +- fraction per waypoint and plane
-    'friction': [0.3, 0.7],                  # Coulomb coefficient of the cube on the slabs
+    'friction': [0.25, 0.6],                  # Coulomb coefficient of the cube on the slabs
 }
 
 _WAYPOINT_KEYS = {'cf', 'gap_m', 'press_n', 'tilt_deg', 'move_s', 'hold_s'}

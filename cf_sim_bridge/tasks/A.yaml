@@ -21,9 +21,12 @@ waypoints:
   # f-f: leave the wall and turn flat, still pressing the floor
   - {cf: f-f, press_n: {floor: 15}, gap_m: {wall_x: 0.025}, tilt_deg: [0, 0, 0], move_s: 1.5,
      hold_s: 3.0}
-  # 2f-2f: slide into wall_x; 3f-3f: slide into wall_y as well
-  - {cf: 2f-2f, press_n: {floor: 15, wall_x: 10}, move_s: 1.5, hold_s: 3.0}
-  - {cf: 3f-3f, press_n: {floor: 15, wall_x: 10, wall_y: 10}, move_s: 1.5, hold_s: 3.0}
+  # 2f-2f: slide into wall_x, pushing harder than the floor's friction, then ease off;
+  # 3f-3f: the same into wall_y, against the friction of the floor and wall_x
+  - {press_n: {wall_x: 25}, move_s: 1.5}
+  - {cf: 2f-2f, press_n: {wall_x: 10}, move_s: 0.5, hold_s: 3.0}
+  - {press_n: {wall_y: 30}, move_s: 1.5}
+  - {cf: 3f-3f, press_n: {wall_y: 10}, move_s: 0.5, hold_s: 3.0}
   # f-f: back out of the corner along the floor
   - {cf: f-f, press_n: {floor: 15}, gap_m: {wall_x: 0.03, wall_y: 0.03}, move_s: 1.5, hold_s: 3.0}
   - {cf: fs, gap_m: {floor: 0.05}, move_s: 1.2, hold_s: 2.0}

@@ -9,5 +9,6 @@ waypoints:
   - {cf: fs, gap_m: {floor: 0.01}, tilt_deg: [0, 0, 0], move_s: 0.8, hold_s: 0.8}
   - {gap_m: {floor: 0.003}, move_s: 0.4}
   - {cf: f-f, press_n: {floor: 15}, move_s: 0.6, hold_s: 1.0}
-  - {cf: 2f-2f, press_n: {wall_x: 10}, move_s: 1.2, hold_s: 1.0}
+  - {press_n: {wall_x: 25}, move_s: 1.0}
+  - {cf: 2f-2f, press_n: {wall_x: 10}, move_s: 0.3, hold_s: 1.0}
   - {cf: fs, gap_m: {floor: 0.02, wall_x: 0.03}, move_s: 0.8, hold_s: 0.6}

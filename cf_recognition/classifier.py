@@ -1,0 +1,359 @@
+"""The Bayesian contact-formation classifier: one Gaussian mixture per CF (paper Section 3.1).
+
+``CFClassifier.fit(X, labels)`` standardises the 12 raw features with statistics of all
+training samples, then fits per CF either one 12-D mixture (``structure='joint'``) or one 1-D
+mixture per signal (``structure='per_signal'``, the paper's "three Gaussian mixtures for the
+likelihood of each signal", multiplied, i.e. summed in logs). Scoring reports log p(x | CF) in
+raw feature units (the standardisation's Jacobian included), so values from models with
+different standardisations remain comparable.
+
+CF labels come from the training data (never a fixed list); ``labels_`` is their sorted order
+(Python string order), the column order of every ``(n, n_cf)`` output.
+
+Beyond the paper (issue 6): ``n_components='auto'`` chooses the number of components per CF
+(and per signal) by BIC or held-out log-likelihood, and ``rejection_quantile`` stores per CF a
+log-likelihood threshold below which a sample is called :data:`UNKNOWN`.
+"""
+from __future__ import annotations
+
+import time
+import warnings
+from typing import Sequence
+
+import numpy as np
+
+from cf_recognition.errors import FeatureError, TrainingError
+from cf_recognition.gmm import (ConvergenceWarning, GaussianMixture, StackedMixtures,
+                                StackedUnivariateMixtures, one_blas_thread)
+
+__all__ = ['CFClassifier', 'UNKNOWN', 'STRUCTURES', 'PRIORS']
+
+UNKNOWN = 'unknown'
+STRUCTURES = ('joint', 'per_signal')
+PRIORS = ('uniform', 'empirical')
+SELECTIONS = ('bic', 'holdout')
+
+
+def _logsumexp_rows(a: np.ndarray) -> np.ndarray:
+    """log sum exp over axis 1 of (n, C) -> (n,)."""
+    top = a.max(axis=1, keepdims=True)
+    top[~np.isfinite(top)] = 0.0
+    return np.log(np.exp(a - top).sum(axis=1)) + top[:, 0]
+
+
+class CFClassifier:
+    """One Gaussian mixture per contact formation, combined by Bayes' rule.
+
+    Parameters
+    ----------
+    n_components : int or 'auto', default 3
+        Components per mixture; 'auto' chooses per CF (and per signal for 'per_signal') from
+        ``n_components_range`` by ``selection``.
+    structure : {'joint', 'per_signal'}
+    covariance_type : {'full', 'diag'} (only 'joint' uses it; 1-D mixtures are scalar)
+    priors : {'uniform', 'empirical'} (empirical = CF sample fractions of the training data)
+    reg_covar, tol, max_iter, n_init, init_params, random_state, param_tol :
+        passed to every :class:`~cf_recognition.gmm.GaussianMixture` (on standardised data).
+    n_components_range : (lo, hi), default (1, 8), inclusive, for 'auto'.
+    selection : {'bic', 'holdout'} for 'auto': lowest BIC on the CF's samples, or highest
+        mean log-likelihood on a held-out ``holdout_fraction`` (the final fit uses all).
+    holdout_fraction : float, default 0.25
+    rejection_quantile : float in (0, 0.5) or None (off)
+        Per CF threshold = this quantile of log p(x | CF) over the CF's own training samples.
+
+    Attributes (after fit)
+    ----------------------
+    labels_ : tuple of str, sorted; feature_mean_, feature_scale_ : (d,);
+    log_priors_ : (n_cf,); mixtures_ : list (n_cf) of GaussianMixture ('joint') or of lists
+    (d) of 1-D GaussianMixture ('per_signal'); n_components_ : dict label -> int ('joint') or
+    list of int per signal ('per_signal'); rejection_thresholds_ : (n_cf,) or None;
+    fit_report_ : list of dict per CF; n_features_in_ : int.
+    """
+
+    def __init__(self, n_components=3, structure: str = 'joint', covariance_type: str = 'full',
+                 priors: str = 'uniform', reg_covar: float = 1e-6, tol: float = 1e-3,
+                 max_iter: int = 100, n_init: int = 1, init_params: str = 'kmeans',
+                 random_state=0, param_tol: float | None = None,
+                 n_components_range: tuple[int, int] = (1, 8), selection: str = 'bic',
+                 holdout_fraction: float = 0.25, rejection_quantile: float | None = None):
+        self.n_components = n_components
+        self.structure = structure
+        self.covariance_type = covariance_type
+        self.priors = priors
+        self.reg_covar = reg_covar
+        self.tol = tol
+        self.max_iter = max_iter
+        self.n_init = n_init
+        self.init_params = init_params
+        self.random_state = random_state
+        self.param_tol = param_tol
+        self.n_components_range = n_components_range
+        self.selection = selection
+        self.holdout_fraction = holdout_fraction
+        self.rejection_quantile = rejection_quantile
+
+    def get_params(self) -> dict:
+        """The constructor settings (JSON-ready), as stored in a model file."""
+        params = {name: getattr(self, name) for name in (
+            'n_components', 'structure', 'covariance_type', 'priors', 'reg_covar', 'tol',
+            'max_iter', 'n_init', 'init_params', 'random_state', 'param_tol',
+            'n_components_range', 'selection', 'holdout_fraction', 'rejection_quantile')}
+        params['n_components_range'] = list(params['n_components_range'])
+        if isinstance(params['random_state'], np.integer):
+            params['random_state'] = int(params['random_state'])
+        return params
+
+    # -- checks ------------------------------------------------------------------------------
+    def _check_params(self) -> None:
+        if self.structure not in STRUCTURES:
+            raise TrainingError(f'structure must be one of {STRUCTURES}, got {self.structure!r}')
+        if self.priors not in PRIORS:
+            raise TrainingError(f'priors must be one of {PRIORS}, got {self.priors!r}')
+        if self.covariance_type not in ('full', 'diag'):
+            raise TrainingError("covariance_type must be 'full' or 'diag', "
+                                f'got {self.covariance_type!r}')
+        if self.n_components == 'auto':
+            lo, hi = self.n_components_range
+            if not (isinstance(lo, (int, np.integer)) and isinstance(hi, (int, np.integer))
+                    and 1 <= lo <= hi):
+                raise TrainingError('n_components_range must be (lo, hi) integers with '
+                                    f'1 <= lo <= hi, got {self.n_components_range!r}')
+            if self.selection not in SELECTIONS:
+                raise TrainingError(f'selection must be one of {SELECTIONS}, '
+                                    f'got {self.selection!r}')
+            if not 0.0 < self.holdout_fraction < 1.0:
+                raise TrainingError('holdout_fraction must be in (0, 1), '
+                                    f'got {self.holdout_fraction!r}')
+        elif not (isinstance(self.n_components, (int, np.integer)) and self.n_components >= 1):
+            raise TrainingError("n_components must be an integer >= 1 or 'auto', "
+                                f'got {self.n_components!r}')
+        if self.rejection_quantile is not None and not 0.0 < self.rejection_quantile < 0.5:
+            raise TrainingError('rejection_quantile must be None or in (0, 0.5), '
+                                f'got {self.rejection_quantile!r}')
+
+    def _mixture(self, n_components: int, covariance_type: str, seed) -> GaussianMixture:
+        return GaussianMixture(n_components, covariance_type=covariance_type, tol=self.tol,
+                               reg_covar=self.reg_covar, max_iter=self.max_iter,
+                               n_init=self.n_init, init_params=self.init_params,
+                               random_state=seed, param_tol=self.param_tol)
+
+    # -- fitting -----------------------------------------------------------------------------
+    def fit(self, X, labels) -> 'CFClassifier':
+        """Fit one mixture per CF.
+
+        X : (n, d) raw features (e.g. FeatureExtractor.transform), finite;
+        labels : (n,) str, the CF of each row (at least two distinct CFs).
+        Raises TrainingError naming the CF and what to do when a CF has too few samples.
+        """
+        self._check_params()
+        try:
+            X = np.asarray(X, dtype=np.float64)
+        except (TypeError, ValueError) as err:
+            raise TrainingError(f'X is not a numeric array: {err}') from err
+        labels = np.asarray(labels)
+        if X.ndim != 2 or X.shape[0] == 0:
+            raise TrainingError(f'X must have shape (n_samples, n_features), got {X.shape}')
+        if labels.shape != (X.shape[0],):
+            raise TrainingError(f'labels must have shape ({X.shape[0]},) like the rows of X, '
+                                f'got {labels.shape}')
+        if not np.all(np.isfinite(X)):
+            bad = np.flatnonzero(~np.all(np.isfinite(X), axis=1))
+            raise TrainingError(f'X holds NaN/inf in {bad.size} rows (first: row {int(bad[0])})'
+                                ': drop invalid samples (features.valid_sample_mask) first')
+        labels = labels.astype(str)
+        cf_labels = tuple(sorted(set(labels.tolist())))
+        if len(cf_labels) < 2:
+            raise TrainingError(f'only one CF ({cf_labels[0]!r}) in the training labels: a '
+                                'classifier needs at least two; record the other CFs')
+        d = X.shape[1]
+        min_k = self.n_components_range[0] if self.n_components == 'auto' else self.n_components
+        masks = [labels == cf for cf in cf_labels]
+        for cf, mask in zip(cf_labels, masks):
+            n_cf = int(mask.sum())
+            if n_cf < min_k or n_cf < 2:
+                raise TrainingError(
+                    f'CF {cf!r} has {n_cf} samples, fewer than n_components={max(min_k, 2)}: '
+                    'record more or lower n_components')
+        mean = X.mean(axis=0)
+        scale = X.std(axis=0)
+        scale[~(scale > 0.0)] = 1.0  # a feature constant over all training data
+        Z = (X - mean) / scale
+
+        self.labels_ = cf_labels
+        self.n_features_in_ = d
+        self.feature_mean_ = mean
+        self.feature_scale_ = scale
+        counts = np.array([m.sum() for m in masks], dtype=np.float64)
+        if self.priors == 'uniform':
+            self.log_priors_ = np.full(len(cf_labels), -np.log(len(cf_labels)))
+        else:
+            self.log_priors_ = np.log(counts / counts.sum())
+        rng = np.random.default_rng(self.random_state)
+        self.mixtures_ = []
+        self.n_components_ = {}
+        report = []
+        with one_blas_thread(), warnings.catch_warnings():
+            # one summary warning below instead of one per mixture
+            warnings.simplefilter('ignore', ConvergenceWarning)
+            for cf, mask in zip(cf_labels, masks):
+                t0 = time.perf_counter()
+                Zc = Z[mask]
+                seed = int(rng.integers(2**31))
+                if self.structure == 'joint':
+                    mix = self._fit_one(Zc, self.covariance_type, seed)
+                    self.mixtures_.append(mix)
+                    self.n_components_[cf] = int(mix.n_components)
+                    converged, n_iter = bool(mix.converged_), int(mix.n_iter_)
+                else:
+                    row = [self._fit_one(Zc[:, [j]], 'full', seed + j) for j in range(d)]
+                    self.mixtures_.append(row)
+                    self.n_components_[cf] = [int(m.n_components) for m in row]
+                    converged = all(bool(m.converged_) for m in row)
+                    n_iter = max(int(m.n_iter_) for m in row)
+                report.append({'label': cf, 'n_samples': int(mask.sum()),
+                               'n_components': self.n_components_[cf], 'converged': converged,
+                               'n_iter': n_iter, 'fit_s': time.perf_counter() - t0})
+        not_converged = [r['label'] for r in report if not r['converged']]
+        if not_converged:
+            warnings.warn(f'EM did not converge for CF(s) {not_converged}: increase max_iter '
+                          'or tol', ConvergenceWarning, stacklevel=2)
+        self._build_fast_path()
+        train_ll = self.log_likelihoods(X)
+        self.rejection_thresholds_ = None
+        if self.rejection_quantile is not None:
+            self.rejection_thresholds_ = np.array(
+                [np.quantile(train_ll[m, i], self.rejection_quantile)
+                 for i, m in enumerate(masks)])
+        for i, (entry, m) in enumerate(zip(report, masks)):
+            entry['mean_log_likelihood'] = float(np.mean(train_ll[m, i]))
+        self.fit_report_ = report
+        return self
+
+    def _fit_one(self, Z: np.ndarray, covariance_type: str, seed: int) -> GaussianMixture:
+        """One mixture on standardised samples Z (n, d'), with 'auto' model selection."""
+        if self.n_components != 'auto':
+            return self._mixture(self.n_components, covariance_type, seed).fit(Z)
+        n = Z.shape[0]
+        lo, hi = self.n_components_range
+        hi = min(hi, n)
+        candidates = range(lo, max(lo, hi) + 1)
+        if self.selection == 'bic':
+            best, best_bic = None, np.inf
+            for k in candidates:
+                try:
+                    mix = self._mixture(k, covariance_type, seed).fit(Z)
+                except TrainingError:
+                    break  # too many components for these samples: stop growing
+                bic = mix.bic(Z)
+                if bic < best_bic:
+                    best, best_bic = mix, bic
+            return best
+        order = np.random.default_rng(seed).permutation(n)
+        n_hold = max(1, int(round(self.holdout_fraction * n)))
+        hold, train = Z[order[:n_hold]], Z[order[n_hold:]]
+        best_k, best_ll = lo, -np.inf
+        for k in candidates:
+            if train.shape[0] < k:
+                break
+            try:
+                ll = self._mixture(k, covariance_type, seed).fit(train).score(hold)
+            except TrainingError:
+                break
+            if ll > best_ll:
+                best_k, best_ll = k, ll
+        return self._mixture(best_k, covariance_type, seed).fit(Z)
+
+    # -- restoring (model files) ------------------------------------------------------------
+    @classmethod
+    def from_fitted(cls, params: dict, labels: Sequence[str], feature_mean, feature_scale,
+                    log_priors, mixtures, rejection_thresholds=None,
+                    fit_report: list | None = None) -> 'CFClassifier':
+        """A fitted classifier from stored parts (what :mod:`cf_recognition.model_io` loads).
+
+        mixtures : list (n_cf) of GaussianMixture, or of lists (d) of 1-D GaussianMixture for
+        structure 'per_signal'.
+        """
+        clf = cls(**params)
+        clf.labels_ = tuple(str(label) for label in labels)
+        clf.feature_mean_ = np.asarray(feature_mean, dtype=np.float64)
+        clf.feature_scale_ = np.asarray(feature_scale, dtype=np.float64)
+        clf.n_features_in_ = clf.feature_mean_.shape[0]
+        clf.log_priors_ = np.asarray(log_priors, dtype=np.float64)
+        clf.mixtures_ = list(mixtures)
+        if clf.structure == 'joint':
+            clf.n_components_ = {cf: int(m.n_components) for cf, m in zip(clf.labels_, mixtures)}
+        else:
+            clf.n_components_ = {cf: [int(m.n_components) for m in row]
+                                 for cf, row in zip(clf.labels_, mixtures)}
+        clf.rejection_thresholds_ = (None if rejection_thresholds is None
+                                     else np.asarray(rejection_thresholds, dtype=np.float64))
+        clf.fit_report_ = list(fit_report or [])
+        clf._build_fast_path()
+        return clf
+
+    def _build_fast_path(self) -> None:
+        if self.structure == 'joint':
+            self._stacked = StackedMixtures(self.mixtures_, self.feature_mean_,
+                                            self.feature_scale_)
+        else:
+            self._stacked = StackedUnivariateMixtures(self.mixtures_, self.feature_mean_,
+                                                      self.feature_scale_)
+
+    # -- scoring -----------------------------------------------------------------------------
+    def _check_X(self, X) -> np.ndarray:
+        if not hasattr(self, '_stacked'):
+            raise TrainingError('this CFClassifier is not fitted yet: call fit(X, labels) or '
+                                'load a model file')
+        try:
+            X = np.asarray(X, dtype=np.float64)
+        except (TypeError, ValueError) as err:
+            raise FeatureError(f'X is not a numeric array: {err}') from err
+        if X.ndim != 2 or X.shape[1] != self.n_features_in_:
+            raise FeatureError(f'X must have shape (n, {self.n_features_in_}), got {X.shape}')
+        if not np.all(np.isfinite(X)):
+            raise FeatureError('X holds NaN or inf: drop invalid samples '
+                               '(features.valid_sample_mask) before scoring')
+        return X
+
+    def log_likelihoods(self, X) -> np.ndarray:
+        """log p(x | CF) of raw feature rows X (n, d) -> (n, n_cf), columns in labels_ order."""
+        X = self._check_X(X)
+        return self._stacked.score(X)
+
+    def log_likelihoods_one(self, x) -> np.ndarray:
+        """Fast path for one raw sample x (d,) -> (n_cf,). Only a finiteness check."""
+        if not np.isfinite(x).all():
+            raise FeatureError('sample holds NaN or inf')
+        return self._stacked.score_one(x)
+
+    def log_posterior(self, X) -> np.ndarray:
+        """log p(CF | x) of X (n, d) -> (n, n_cf)."""
+        joint = self.log_likelihoods(X) + self.log_priors_
+        return joint - _logsumexp_rows(joint)[:, None]
+
+    def posterior_from_log_likelihoods(self, log_likelihoods) -> np.ndarray:
+        """log p(CF | x) from log p(x | CF) (n, n_cf) -> (n, n_cf) (e.g. for a node)."""
+        joint = np.atleast_2d(np.asarray(log_likelihoods, dtype=np.float64)) + self.log_priors_
+        return joint - _logsumexp_rows(joint)[:, None]
+
+    def is_unknown(self, log_likelihoods) -> np.ndarray:
+        """True where a sample is below every CF's rejection threshold. (n, n_cf) -> bool (n,).
+
+        Raises TrainingError when the classifier was fitted without rejection_quantile.
+        """
+        if self.rejection_thresholds_ is None:
+            raise TrainingError('this model has no rejection thresholds: fit with '
+                                'rejection_quantile (e.g. 0.001) to reject unknown samples')
+        ll = np.atleast_2d(np.asarray(log_likelihoods, dtype=np.float64))
+        return np.all(ll < self.rejection_thresholds_, axis=1)
+
+    def predict(self, X, reject_unknown: bool = False) -> np.ndarray:
+        """Most probable CF per row of X (n, d) -> ndarray (n,) of str.
+
+        reject_unknown : label rows below every CF's threshold :data:`UNKNOWN` instead.
+        """
+        ll = self.log_likelihoods(X)
+        winners = np.asarray(self.labels_ + (UNKNOWN,))[np.argmax(ll + self.log_priors_, axis=1)]
+        if reject_unknown:
+            winners[self.is_unknown(ll)] = UNKNOWN
+        return winners

@@ -1,0 +1,387 @@
+"""Model files: a trained CF classifier + feature extractor as plain arrays, never pickle.
+
+Format (``.npz`` = a zip of ``.npy`` arrays, read with ``allow_pickle=False``):
+
+==============================  ===============================================================
+key                             content
+==============================  ===============================================================
+``metadata_json``               0-d unicode array: JSON with ``format`` ('cf_recognition.model'),
+                                ``format_version``, ``labels``, ``feature_names``,
+                                ``structure``, ``covariance_type``, ``n_components`` (per CF),
+                                ``training`` (classifier settings), ``fit_report`` and the
+                                caller's ``metadata``
+``labels``                      (C,) unicode, CF labels in column order
+``feature_names``               (d,) unicode
+``feature_mean``                (d,) standardisation shift
+``feature_scale``               (d,) standardisation scale (> 0)
+``log_priors``                  (C,)
+``reference_quaternion_xyzw``   (4,) the feature extractor's reference orientation
+``gmm_{i}_{j}_weights``         (k,) mixture of CF i (j = 0 for 'joint'; j = signal index for
+``gmm_{i}_{j}_means``           (k, d') 'per_signal', d' = 1)
+``gmm_{i}_{j}_covariances``     (k, d', d') full covariances (diag models: (k, d'))
+``rejection_log_likelihood``    optional (C,) unknown-rejection thresholds (issue 6)
+``content_sha256``              0-d unicode: sha256 over every other array, keys sorted, each
+                                as key, dtype, shape and raw bytes (see :func:`content_sha256`)
+==============================  ===============================================================
+
+Optional arrays are added under new keys; a reader ignores keys it does not know (they are
+still covered by the hash), so adding one is not a format break. ``format_version`` changes
+only when an existing key changes meaning.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import tempfile
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from cf_recognition.classifier import CFClassifier
+from cf_recognition.errors import CFRecognitionError, ModelFileError
+from cf_recognition.features import FEATURE_NAMES, FeatureExtractor
+from cf_recognition.gmm import GaussianMixture
+
+__all__ = ['CFModel', 'FORMAT', 'FORMAT_VERSION', 'content_sha256', 'load_model',
+           'model_to_arrays', 'save_model', 'write_arrays']
+
+FORMAT = 'cf_recognition.model'
+FORMAT_VERSION = 1
+HASH_KEY = 'content_sha256'
+_REQUIRED = ('metadata_json', 'labels', 'feature_names', 'feature_mean', 'feature_scale',
+             'log_priors', 'reference_quaternion_xyzw', HASH_KEY)
+_MAX_MEMBERS = 100000
+
+
+def content_sha256(arrays: dict) -> str:
+    """sha256 hex digest over all arrays except ``content_sha256``, in sorted key order.
+
+    Each array contributes its key, dtype string, shape and C-order bytes, so the digest is
+    independent of zip layout and compression.
+    """
+    h = hashlib.sha256()
+    for key in sorted(arrays):
+        if key == HASH_KEY:
+            continue
+        a = np.ascontiguousarray(arrays[key])
+        h.update(key.encode('utf-8'))
+        h.update(b'\0' + a.dtype.str.encode('ascii') + b'\0' + repr(a.shape).encode('ascii'))
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+@dataclasses.dataclass
+class CFModel:
+    """What a model file holds: the classifier, the feature extractor and free metadata.
+
+    ``metadata`` must be JSON-serialisable (e.g. training bags, date, trainer version).
+    """
+
+    classifier: CFClassifier
+    extractor: FeatureExtractor
+    metadata: dict = dataclasses.field(default_factory=dict)
+
+    @property
+    def labels(self) -> tuple[str, ...]:
+        """CF labels, in the column order of every per-CF output."""
+        return self.classifier.labels_
+
+    @property
+    def content_hash(self) -> str:
+        """Full sha256 of the model's arrays (what a saved file carries)."""
+        return content_sha256(model_to_arrays(self))
+
+    @property
+    def model_id(self) -> str:
+        """Short id: the first 12 hex digits of the content hash."""
+        return self.content_hash[:12]
+
+
+def _unicode(values) -> np.ndarray:
+    return np.array([str(v) for v in values], dtype=np.str_)
+
+
+def _json_ready(value):
+    """numpy scalars/arrays inside metadata -> plain Python."""
+    if isinstance(value, dict):
+        return {str(k): _json_ready(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_ready(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def model_to_arrays(model: CFModel) -> dict:
+    """The arrays of a model file (including ``content_sha256``), keyed as in the module doc."""
+    clf = model.classifier
+    if not hasattr(clf, 'mixtures_'):
+        raise ModelFileError('the classifier is not fitted: fit it before saving a model')
+    joint = clf.structure == 'joint'
+    meta = {
+        'format': FORMAT,
+        'format_version': FORMAT_VERSION,
+        'labels': list(clf.labels_),
+        'feature_names': list(model.extractor.feature_names),
+        'structure': clf.structure,
+        'covariance_type': clf.covariance_type if joint else 'full',
+        'n_components': {cf: clf.n_components_[cf] for cf in clf.labels_},
+        'training': clf.get_params(),
+        'fit_report': clf.fit_report_,
+        'metadata': model.metadata,
+    }
+    try:
+        meta_text = json.dumps(_json_ready(meta), sort_keys=True, allow_nan=False)
+    except (TypeError, ValueError) as err:
+        raise ModelFileError(f'model metadata is not JSON-serialisable: {err}') from err
+    arrays = {
+        'metadata_json': np.array(meta_text, dtype=np.str_),
+        'labels': _unicode(clf.labels_),
+        'feature_names': _unicode(model.extractor.feature_names),
+        'feature_mean': np.asarray(clf.feature_mean_, dtype=np.float64),
+        'feature_scale': np.asarray(clf.feature_scale_, dtype=np.float64),
+        'log_priors': np.asarray(clf.log_priors_, dtype=np.float64),
+        'reference_quaternion_xyzw': np.asarray(model.extractor.reference_quaternion_xyzw,
+                                                dtype=np.float64),
+    }
+    for i, mix in enumerate(clf.mixtures_):
+        row = [mix] if joint else mix
+        for j, m in enumerate(row):
+            arrays[f'gmm_{i}_{j}_weights'] = np.asarray(m.weights_, dtype=np.float64)
+            arrays[f'gmm_{i}_{j}_means'] = np.asarray(m.means_, dtype=np.float64)
+            arrays[f'gmm_{i}_{j}_covariances'] = np.asarray(m.covariances_, dtype=np.float64)
+    if clf.rejection_thresholds_ is not None:
+        arrays['rejection_log_likelihood'] = np.asarray(clf.rejection_thresholds_,
+                                                        dtype=np.float64)
+    arrays[HASH_KEY] = np.array(content_sha256(arrays), dtype=np.str_)
+    return arrays
+
+
+def write_arrays(arrays: dict, path) -> Path:
+    """Write arrays as an .npz atomically (temp file in the same directory, then rename)."""
+    path = Path(path)
+    for key, a in arrays.items():
+        if np.asarray(a).dtype.hasobject:
+            raise ModelFileError(f'array {key!r} has dtype object: model files hold plain arrays')
+    directory = path.parent if str(path.parent) else Path('.')
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        fd, tmp_name = tempfile.mkstemp(prefix=path.name + '.', suffix='.partial',
+                                        dir=directory)
+    except OSError as err:
+        raise ModelFileError(f'cannot write model file {path}: {err}') from err
+    try:
+        with os.fdopen(fd, 'wb') as fh:
+            np.savez(fh, **arrays)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp_name, path)
+    except OSError as err:
+        raise ModelFileError(f'cannot write model file {path}: {err}') from err
+    finally:
+        if os.path.exists(tmp_name):
+            os.unlink(tmp_name)
+    return path
+
+
+def save_model(model: CFModel, path) -> Path:
+    """Save a model as ``.npz`` (atomic). Returns the path. Raises ModelFileError."""
+    return write_arrays(model_to_arrays(model), path)
+
+
+# --------------------------------------------------------------------------------------------
+# loading
+# --------------------------------------------------------------------------------------------
+
+def _read_arrays(path: Path) -> dict:
+    """Every array of an .npz, refusing object dtypes before any data is read."""
+    if not path.exists():
+        raise ModelFileError(f'no model file at {path}: train one with `cf-recognition train`')
+    try:
+        with zipfile.ZipFile(path) as zf:
+            members = zf.infolist()
+            if len(members) > _MAX_MEMBERS:
+                raise ModelFileError(f'{path} holds {len(members)} arrays: not a model file')
+            arrays = {}
+            for info in members:
+                if not info.filename.endswith('.npy'):
+                    raise ModelFileError(f'{path}: member {info.filename!r} is not an .npy '
+                                         'array: not a model file')
+                key = info.filename[:-4]
+                with zf.open(info) as fh:
+                    version = np.lib.format.read_magic(fh)
+                    if version == (1, 0):
+                        shape, fortran, dtype = np.lib.format.read_array_header_1_0(fh)
+                    elif version == (2, 0):
+                        shape, fortran, dtype = np.lib.format.read_array_header_2_0(fh)
+                    else:
+                        raise ModelFileError(f'{path}: array {key!r} has unsupported .npy '
+                                             f'version {version}')
+                    if dtype.hasobject:
+                        raise ModelFileError(
+                            f'{path}: array {key!r} has dtype object (pickled Python objects); '
+                            'refused without unpickling: model files hold plain arrays only')
+                with zf.open(info) as fh:
+                    arrays[key] = np.lib.format.read_array(fh, allow_pickle=False)
+    except ModelFileError:
+        raise
+    except (zipfile.BadZipFile, zipfile.LargeZipFile, EOFError) as err:
+        raise ModelFileError(f'{path} is truncated or corrupt ({err}): re-copy or retrain '
+                             'the model') from err
+    except (ValueError, OSError) as err:
+        raise ModelFileError(f'{path} cannot be read as a model file ({err}): re-copy or '
+                             'retrain the model') from err
+    return arrays
+
+
+def _text(arrays: dict, key: str, path: Path) -> str:
+    a = arrays[key]
+    if a.shape != () or a.dtype.kind != 'U':
+        raise ModelFileError(f'{path}: {key!r} must be a 0-d unicode array, got '
+                             f'dtype {a.dtype} shape {a.shape}')
+    return str(a[()])
+
+
+def _float_array(arrays: dict, key: str, shape: tuple, path: Path) -> np.ndarray:
+    if key not in arrays:
+        raise ModelFileError(f'{path}: missing array {key!r}: the file is incomplete; retrain')
+    a = arrays[key]
+    if a.dtype.kind != 'f':
+        raise ModelFileError(f'{path}: {key!r} must hold floats, got dtype {a.dtype}')
+    if a.shape != shape:
+        raise ModelFileError(f'{path}: {key!r} has shape {a.shape}, expected {shape}')
+    if not np.all(np.isfinite(a)):
+        raise ModelFileError(f'{path}: {key!r} holds NaN or inf: the model is numerically '
+                             'broken; retrain')
+    return a.astype(np.float64, copy=False)
+
+
+def _load_mixture(arrays: dict, prefix: str, d: int, covariance_type: str, cf: str,
+                  path: Path) -> GaussianMixture:
+    wkey = prefix + '_weights'
+    if wkey not in arrays:
+        raise ModelFileError(f'{path}: missing array {wkey!r} (mixture of CF {cf!r}): the file '
+                             'is incomplete; retrain')
+    k = arrays[wkey].shape[0] if arrays[wkey].ndim == 1 else -1
+    if k < 1:
+        raise ModelFileError(f'{path}: {wkey!r} has shape {arrays[wkey].shape}, expected (k,)')
+    weights = _float_array(arrays, wkey, (k,), path)
+    means = _float_array(arrays, prefix + '_means', (k, d), path)
+    cov_shape = (k, d, d) if covariance_type == 'full' else (k, d)
+    covariances = _float_array(arrays, prefix + '_covariances', cov_shape, path)
+    if np.any(weights <= 0.0) or abs(float(weights.sum()) - 1.0) > 1e-6:
+        raise ModelFileError(f'{path}: mixture weights of CF {cf!r} ({prefix}) must be positive '
+                             f'and sum to 1, got {weights.tolist()}')
+    if covariance_type == 'full' and not np.allclose(covariances,
+                                                     np.swapaxes(covariances, 1, 2),
+                                                     rtol=1e-10, atol=1e-12):
+        raise ModelFileError(f'{path}: a covariance of CF {cf!r} ({prefix}) is not symmetric')
+    try:
+        return GaussianMixture.from_parameters(weights, means, covariances, covariance_type)
+    except CFRecognitionError as err:
+        raise ModelFileError(f'{path}: a covariance of CF {cf!r} ({prefix}) is not positive '
+                             'definite: the model is numerically broken; retrain') from err
+
+
+def load_model(path, feature_names=FEATURE_NAMES) -> CFModel:
+    """Load and validate a model file.
+
+    path : .npz written by :func:`save_model`; feature_names : what the caller extracts (the
+    file's must match). Raises ModelFileError naming the problem: missing file, truncated or
+    corrupt zip, object (pickle) arrays, wrong format or version, missing key, wrong shapes,
+    label/feature mismatch, NaN, non-positive-definite covariance, content hash mismatch.
+    """
+    path = Path(path)
+    arrays = _read_arrays(path)
+    for key in _REQUIRED:
+        if key not in arrays:
+            raise ModelFileError(f'{path}: missing array {key!r}: not a complete cf_recognition '
+                                 'model file; retrain')
+    try:
+        meta = json.loads(_text(arrays, 'metadata_json', path))
+    except json.JSONDecodeError as err:
+        raise ModelFileError(f'{path}: metadata_json is not valid JSON ({err})') from err
+    if not isinstance(meta, dict) or meta.get('format') != FORMAT:
+        raise ModelFileError(f'{path}: not a {FORMAT} file (format '
+                             f'{meta.get("format") if isinstance(meta, dict) else None!r})')
+    version = meta.get('format_version')
+    if version != FORMAT_VERSION:
+        hint = ('upgrade cf_recognition' if isinstance(version, int) and version > FORMAT_VERSION
+                else 'retrain the model with this version')
+        raise ModelFileError(f'{path}: model format version {version!r}, this cf_recognition '
+                             f'reads version {FORMAT_VERSION}: {hint}')
+    for key in ('labels', 'feature_names', 'structure', 'training'):
+        if key not in meta:
+            raise ModelFileError(f'{path}: metadata lacks {key!r}; retrain')
+
+    labels_arr, names_arr = arrays['labels'], arrays['feature_names']
+    for key, a in (('labels', labels_arr), ('feature_names', names_arr)):
+        if a.ndim != 1 or a.dtype.kind != 'U' or a.shape[0] == 0:
+            raise ModelFileError(f'{path}: {key!r} must be a non-empty 1-D unicode array, got '
+                                 f'dtype {a.dtype} shape {a.shape}')
+    labels = tuple(labels_arr.tolist())
+    names = tuple(names_arr.tolist())
+    if list(labels) != list(meta['labels']):
+        raise ModelFileError(f'{path}: labels array {labels} disagrees with metadata '
+                             f'{tuple(meta["labels"])}: the file is inconsistent; retrain')
+    if len(set(labels)) != len(labels):
+        raise ModelFileError(f'{path}: duplicate CF labels {labels}')
+    if list(names) != list(meta['feature_names']):
+        raise ModelFileError(f'{path}: feature_names array disagrees with metadata: the file '
+                             'is inconsistent; retrain')
+    if feature_names is not None and names != tuple(feature_names):
+        raise ModelFileError(f'{path}: model trained on features {names}, but this '
+                             f'cf_recognition extracts {tuple(feature_names)}: retrain the model')
+    n_cf, d = len(labels), len(names)
+    structure = meta['structure']
+    if structure not in ('joint', 'per_signal'):
+        raise ModelFileError(f'{path}: unknown structure {structure!r}')
+    covariance_type = meta.get('covariance_type', 'full')
+    if covariance_type not in ('full', 'diag'):
+        raise ModelFileError(f'{path}: unknown covariance_type {covariance_type!r}')
+
+    mean = _float_array(arrays, 'feature_mean', (d,), path)
+    scale = _float_array(arrays, 'feature_scale', (d,), path)
+    if np.any(scale <= 0.0):
+        raise ModelFileError(f'{path}: feature_scale must be positive; retrain')
+    log_priors = _float_array(arrays, 'log_priors', (n_cf,), path)
+    if abs(float(np.exp(log_priors).sum()) - 1.0) > 1e-6:
+        raise ModelFileError(f'{path}: priors do not sum to 1; retrain')
+    ref = _float_array(arrays, 'reference_quaternion_xyzw', (4,), path)
+    if not np.linalg.norm(ref) > 1e-9:
+        raise ModelFileError(f'{path}: reference_quaternion_xyzw is zero; retrain')
+    mixtures = []
+    for i, cf in enumerate(labels):
+        if structure == 'joint':
+            mixtures.append(_load_mixture(arrays, f'gmm_{i}_0', d, covariance_type, cf, path))
+        else:
+            mixtures.append([_load_mixture(arrays, f'gmm_{i}_{j}', 1, 'full', cf, path)
+                             for j in range(d)])
+    thresholds = None
+    if 'rejection_log_likelihood' in arrays:
+        thresholds = _float_array(arrays, 'rejection_log_likelihood', (n_cf,), path)
+
+    stored_hash = _text(arrays, HASH_KEY, path)
+    actual_hash = content_sha256(arrays)
+    if stored_hash != actual_hash:
+        raise ModelFileError(f'{path}: content hash mismatch (stored {stored_hash[:12]}, '
+                             f'computed {actual_hash[:12]}): the file was modified or corrupted; '
+                             're-copy or retrain it')
+
+    params = dict(meta['training'])
+    if isinstance(params.get('n_components_range'), list):
+        params['n_components_range'] = tuple(params['n_components_range'])
+    try:
+        classifier = CFClassifier.from_fitted(
+            params, labels, mean, scale, log_priors, mixtures, thresholds,
+            fit_report=meta.get('fit_report'))
+        extractor = FeatureExtractor(ref)
+    except (TypeError, CFRecognitionError) as err:
+        raise ModelFileError(f'{path}: cannot rebuild the model ({err}); retrain') from err
+    return CFModel(classifier=classifier, extractor=extractor,
+                   metadata=dict(meta.get('metadata') or {}))

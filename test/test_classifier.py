@@ -1,0 +1,223 @@
+"""CFClassifier: Bayes over per-CF mixtures, both structures, fast path, errors, auto, rejection."""
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+from scipy.special import logsumexp
+from scipy.stats import multivariate_normal
+
+from cf_recognition.classifier import UNKNOWN, CFClassifier
+from cf_recognition.errors import FeatureError, TrainingError
+from cf_recognition.gmm import GaussianMixture
+
+UNITS = np.array([10.0, 10.0, 10.0, 1.0, 1.0, 1.0, 0.01, 0.01, 0.01, 5.0, 5.0, 5.0])
+OFFSET = np.array([0.0, 0.0, -20.0, 0.0, 0.0, 0.0, 0.7, 0.4, 0.1, 0.0, 0.0, 0.0])
+
+
+def non_gaussian_classes(n_per_class, seed):
+    """Three 12-D classes with multimodal signals (a single Gaussian fits them badly)."""
+    rng = np.random.default_rng(seed)
+    parts, labels = [], []
+    for label in ('v-f', 'fs', 'f-f'):
+        X = rng.normal(0.0, 1.0, (n_per_class, 12))
+        X[:, 0] *= 0.5
+        X[:, 1] *= 0.5
+        if label == 'v-f':      # three modes in signal 0
+            X[:, 0] += rng.choice([-4.0, 0.0, 4.0], n_per_class)
+        elif label == 'fs':     # two modes in signal 0, between those of v-f
+            X[:, 0] += rng.choice([-2.0, 2.0], n_per_class)
+        else:                   # two modes in signal 1
+            X[:, 1] += rng.choice([-3.0, 3.0], n_per_class)
+        parts.append(X * UNITS + OFFSET)
+        labels += [label] * n_per_class
+    return np.vstack(parts), np.array(labels)
+
+
+def single_gaussian_bayes_accuracy(X, y, X_test, y_test):
+    classes = sorted(set(y))
+    ll = np.column_stack([multivariate_normal(X[y == c].mean(axis=0),
+                                              np.cov(X[y == c].T)).logpdf(X_test)
+                          for c in classes])
+    return float(np.mean(np.asarray(classes)[ll.argmax(axis=1)] == y_test))
+
+
+@pytest.mark.parametrize('seed', [0, 1])
+def test_beats_single_gaussian_bayes_on_non_gaussian_classes(seed):
+    X, y = non_gaussian_classes(600, seed)
+    X_test, y_test = non_gaussian_classes(600, seed + 50)
+    baseline = single_gaussian_bayes_accuracy(X, y, X_test, y_test)
+    for structure in ('joint', 'per_signal'):
+        clf = CFClassifier(n_components=3, structure=structure, n_init=3,
+                           random_state=seed).fit(X, y)
+        accuracy = float(np.mean(clf.predict(X_test) == y_test))
+        assert accuracy > 0.9, (structure, accuracy)
+        assert accuracy > baseline + 0.1, (structure, accuracy, baseline)
+
+
+def test_labels_outputs_and_posterior():
+    X, y = non_gaussian_classes(200, 3)
+    clf = CFClassifier(priors='empirical').fit(X[:500], y[:500])  # 200 v-f, 200 fs, 100 f-f
+    assert clf.labels_ == ('f-f', 'fs', 'v-f')
+    assert_allclose(np.exp(clf.log_priors_), [0.2, 0.4, 0.4])
+    ll = clf.log_likelihoods(X)
+    assert ll.shape == (600, 3)
+    post = clf.log_posterior(X)
+    assert_allclose(logsumexp(post, axis=1), 0.0, atol=1e-12)
+    assert_allclose(post, ll + clf.log_priors_ - logsumexp(ll + clf.log_priors_, axis=1,
+                                                            keepdims=True), atol=1e-10)
+    predicted = clf.predict(X)
+    assert predicted.dtype.kind == 'U' and set(predicted.tolist()) <= set(clf.labels_)
+    assert np.array_equal(predicted, np.asarray(clf.labels_)[post.argmax(axis=1)])
+    uniform = CFClassifier().fit(X[:500], y[:500])
+    assert_allclose(uniform.log_priors_, np.log(1.0 / 3.0))
+
+
+@pytest.mark.parametrize('structure,covariance_type',
+                         [('joint', 'full'), ('joint', 'diag'), ('per_signal', 'full')])
+def test_log_likelihood_is_the_mixture_density_in_raw_units(structure, covariance_type):
+    X, y = non_gaussian_classes(300, 4)
+    clf = CFClassifier(structure=structure, covariance_type=covariance_type).fit(X, y)
+    Z = (X[:50] - clf.feature_mean_) / clf.feature_scale_
+    log_jacobian = np.sum(np.log(clf.feature_scale_))
+    for i, mixture in enumerate(clf.mixtures_):
+        if structure == 'joint':
+            expected = mixture.score_samples(Z)
+        else:
+            expected = sum(m.score_samples(Z[:, [j]]) for j, m in enumerate(mixture))
+        assert_allclose(clf.log_likelihoods(X[:50])[:, i], expected - log_jacobian,
+                        rtol=1e-10, atol=1e-9)
+    for x, row in zip(X[:10], clf.log_likelihoods(X[:10])):
+        assert_allclose(clf.log_likelihoods_one(x), row, rtol=1e-12, atol=1e-10)
+
+
+def test_fit_report():
+    X, y = non_gaussian_classes(300, 5)
+    clf = CFClassifier(structure='joint').fit(X, y)
+    assert [r['label'] for r in clf.fit_report_] == list(clf.labels_)
+    for row, label in zip(clf.fit_report_, clf.labels_):
+        assert row['n_samples'] == 300 and row['n_components'] == 3
+        assert row['converged'] is True and row['n_iter'] >= 1 and row['fit_s'] >= 0.0
+        mask = y == label
+        assert_allclose(row['mean_log_likelihood'],
+                        clf.log_likelihoods(X[mask])[:, clf.labels_.index(label)].mean())
+
+
+def test_too_few_samples_names_the_cf():
+    X, y = non_gaussian_classes(50, 6)
+    keep = np.ones(len(y), dtype=bool)
+    keep[np.flatnonzero(y == 'v-f')[2:]] = False
+    with pytest.raises(TrainingError) as info:
+        CFClassifier(n_components=3).fit(X[keep], y[keep])
+    assert str(info.value) == ("CF 'v-f' has 2 samples, fewer than n_components=3: "
+                               'record more or lower n_components')
+
+
+def test_input_errors():
+    X, y = non_gaussian_classes(50, 7)
+    with pytest.raises(TrainingError, match="only one CF \\('fs'\\)"):
+        CFClassifier().fit(X[y == 'fs'], y[y == 'fs'])
+    bad = X.copy()
+    bad[3, 4] = np.nan
+    with pytest.raises(TrainingError, match='NaN/inf in 1 rows'):
+        CFClassifier().fit(bad, y)
+    with pytest.raises(TrainingError, match='labels must have shape'):
+        CFClassifier().fit(X, y[:-1])
+    with pytest.raises(TrainingError, match='structure'):
+        CFClassifier(structure='tree').fit(X, y)
+    with pytest.raises(TrainingError, match='not fitted'):
+        CFClassifier().predict(X)
+    clf = CFClassifier().fit(X, y)
+    with pytest.raises(FeatureError, match=r'shape \(n, 12\)'):
+        clf.predict(X[:, :11])
+    with pytest.raises(FeatureError, match='NaN'):
+        clf.log_likelihoods_one(bad[3])
+    with pytest.raises(FeatureError, match='NaN'):
+        clf.log_likelihoods(bad)
+
+
+@pytest.mark.parametrize('structure', ['joint', 'per_signal'])
+def test_constant_signal_in_one_cf(structure):
+    X, y = non_gaussian_classes(200, 8)
+    X[y == 'f-f', 8] = 0.1  # z of a face lying on the floor
+    X[:, 5] = 0.0           # a signal constant over all the data
+    clf = CFClassifier(structure=structure, n_init=3).fit(X, y)
+    assert np.all(np.isfinite(clf.log_likelihoods(X)))
+    assert np.mean(clf.predict(X) == y) > 0.9
+
+
+def _true_mixture_samples(k, n, seed, d=4):
+    rng = np.random.default_rng(seed)
+    means = rng.normal(0.0, 1.0, (k, d))
+    means *= 8.0 / np.max(np.linalg.norm(means, axis=1))
+    means = means if k > 1 else means * 0
+    if k > 1:  # keep every pair of components apart
+        for j in range(1, k):
+            while np.min(np.linalg.norm(means[:j] - means[j], axis=1)) < 6.0:
+                means[j] = rng.normal(0.0, 6.0, d)
+    labels = rng.integers(0, k, n)
+    return means[labels] + rng.normal(0.0, 1.0, (n, d))
+
+
+@pytest.mark.parametrize('seed', [0, 1, 2])
+def test_auto_bic_recovers_true_component_counts(seed):
+    counts = {'a': 1, 'b': 2, 'c': 4}
+    X = np.vstack([_true_mixture_samples(k, 1200, seed * 10 + k) for k in counts.values()])
+    y = np.repeat(list(counts), 1200)
+    clf = CFClassifier(n_components='auto', n_components_range=(1, 6), selection='bic',
+                       random_state=seed, n_init=2).fit(X, y)
+    assert clf.n_components_ == counts
+    assert [r['n_components'] for r in clf.fit_report_] == [1, 2, 4]
+    assert [m.n_components for m in clf.mixtures_] == [1, 2, 4]
+
+
+def test_auto_holdout_and_per_signal():
+    X = np.vstack([_true_mixture_samples(k, 1500, 40 + k) for k in (1, 3)])
+    y = np.repeat(['one', 'three'], 1500)
+    clf = CFClassifier(n_components='auto', n_components_range=(1, 5), selection='holdout',
+                       random_state=0, n_init=2).fit(X, y)
+    assert clf.n_components_['one'] == 1
+    assert 3 <= clf.n_components_['three'] <= 4  # held-out LL may keep one spare component
+    per_signal = CFClassifier(n_components='auto', structure='per_signal',
+                              n_components_range=(1, 4)).fit(X, y)
+    assert per_signal.n_components_['one'] == [1, 1, 1, 1]
+    assert max(per_signal.n_components_['three']) >= 2  # some signal shows the modes
+    assert np.mean(per_signal.predict(X) == y) > 0.95
+
+
+def test_rejection_flags_far_samples_and_few_normal_ones():
+    X, y = non_gaussian_classes(1500, 9)
+    X_test, y_test = non_gaussian_classes(1500, 10)
+    clf = CFClassifier(structure='per_signal', rejection_quantile=0.001).fit(X, y)
+    assert clf.rejection_thresholds_.shape == (3,)
+    normal = clf.is_unknown(clf.log_likelihoods(X_test))
+    assert normal.mean() < 0.01
+    far = X_test[:500] + UNITS * 8.0  # every signal 8 sigma away, e.g. an unmodelled collision
+    assert clf.is_unknown(clf.log_likelihoods(far)).mean() > 0.99
+    predicted = clf.predict(np.vstack([X_test[:100], far[:100]]), reject_unknown=True)
+    assert np.mean(predicted[100:] == UNKNOWN) > 0.99
+    assert np.mean(predicted[:100] == y_test[:100]) > 0.95
+    assert UNKNOWN not in clf.predict(far[:100]).tolist()  # only when asked
+    with pytest.raises(TrainingError, match='rejection_quantile'):
+        CFClassifier().fit(X, y).is_unknown(clf.log_likelihoods(far[:3]))
+
+
+def test_deterministic_for_a_seed():
+    X, y = non_gaussian_classes(300, 11)
+    with warnings.catch_warnings():
+        warnings.simplefilter('error')
+        a = CFClassifier(random_state=3).fit(X, y).log_likelihoods(X)
+        b = CFClassifier(random_state=3).fit(X, y).log_likelihoods(X)
+    assert np.array_equal(a, b)
+
+
+def test_from_fitted_rebuilds_the_same_scores():
+    X, y = non_gaussian_classes(300, 12)
+    clf = CFClassifier(covariance_type='diag').fit(X, y)
+    mixtures = [GaussianMixture.from_parameters(m.weights_, m.means_, m.covariances_, 'diag')
+                for m in clf.mixtures_]
+    again = CFClassifier.from_fitted(clf.get_params(), clf.labels_, clf.feature_mean_,
+                                     clf.feature_scale_, clf.log_priors_, mixtures)
+    assert np.array_equal(again.log_likelihoods(X), clf.log_likelihoods(X))

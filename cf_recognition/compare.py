@@ -1,4 +1,4 @@
-"""``cf-recognition compare``: the paper's Tables 1 and 2, EM-GMM against its rivals on the same data.
+"""``cf-recognition compare``: the paper's Tables 1 and 2, EM-GMM and its rivals on the same data.
 
 Every method is trained on the same samples of ``--train`` (read once with
 :func:`cf_recognition.dataset.load_dataset`, features from one :class:`FeatureExtractor` fitted
@@ -61,17 +61,23 @@ class MethodResult:
     error: str | None = None
 
 
-def method_factories(n_components: int = 3) -> dict[str, Callable[[], object]]:
-    """Method name -> zero-argument constructor of an unfitted classifier, in table order."""
+def method_factories(n_components: int = 3, reg_covar: float | None = None
+                     ) -> dict[str, Callable[[], object]]:
+    """Method name -> zero-argument constructor of an unfitted classifier, in table order.
+
+    ``reg_covar`` (standardised units) is the variance floor of every density-based method
+    (EM-GMM, CFC, Gaussian Bayes); None keeps each class's default (1e-6).
+    """
     from cf_recognition.baselines import CFC, GSFCA, SGB, GaussianBayes
     from cf_recognition.classifier import CFClassifier
+    reg = {} if reg_covar is None else {'reg_covar': float(reg_covar)}
     return {
-        'EM-GMM': lambda: CFClassifier(n_components=n_components),
+        'EM-GMM': lambda: CFClassifier(n_components=n_components, **reg),
         'GS-FCA': GSFCA,
         'SGB': SGB,
-        'CFC': lambda: CFC(t_norm='min'),
-        'CFC (product)': lambda: CFC(t_norm='product'),
-        'Gaussian Bayes': GaussianBayes,
+        'CFC': lambda: CFC(t_norm='min', **reg),
+        'CFC (product)': lambda: CFC(t_norm='product', **reg),
+        'Gaussian Bayes': lambda: GaussianBayes(**reg),
     }
 
 
@@ -155,6 +161,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'on --train only (the sequence-independence test)')
     parser.add_argument('--components', type=int, default=3,
                         help='Gaussian components per CF of the EM-GMM (default 3)')
+    parser.add_argument('--reg-covar', type=float, default=None, metavar='VAR',
+                        help='variance floor (standardised units) of EM-GMM, CFC and Gaussian '
+                             'Bayes alike (default: their default, 1e-6)')
     parser.add_argument('--json', action='store_true',
                         help='print one JSON object: {method: {csr, csr_b, train_s, paper_csr, '
                              'paper_train_s, error}} (CSRs as fractions)')
@@ -184,7 +193,8 @@ def run(args: argparse.Namespace) -> int:
         tests['csr_b'] = (features(test_b), test_b.labels)
     X = features(train)
     train_labels = sorted(set(train.labels.tolist()))
-    results = compare_methods(X, train.labels, tests, method_factories(args.components))
+    factories = method_factories(args.components, args.reg_covar)
+    results = compare_methods(X, train.labels, tests, factories)
 
     if args.json:
         print(json.dumps({r.method: {k: v for k, v in asdict(r).items() if k != 'method'}

@@ -120,7 +120,8 @@ def test_cfc_rule_strength_is_the_t_norm_of_gaussian_memberships():
         clf = CFC(t_norm=t_norm).fit(X, labels)
         for k, name in enumerate(clf.labels_):
             Zk = Z[labels == name]
-            mu = np.exp(-0.5 * ((Z[:30] - Zk.mean(axis=0)) / Zk.std(axis=0)) ** 2)
+            width = np.sqrt(Zk.var(axis=0) + 1e-6)
+            mu = np.exp(-0.5 * ((Z[:30] - Zk.mean(axis=0)) / width) ** 2)
             strength = combine(mu, axis=1)
             assert_allclose(np.exp(clf.decision_function(X[:30])[:, k]), strength,
                             rtol=1e-9, atol=1e-300)

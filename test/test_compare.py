@@ -10,7 +10,7 @@ import pytest
 
 from cf_recognition import cli
 from cf_recognition.bagio import BagWriter
-from cf_recognition.compare import PAPER_FIGURES
+from cf_recognition.compare import PAPER_FIGURES, method_factories
 
 #: per CF: mean force (N), mean position offset (m), mean rotation vector (rad) of the tool
 _CF_MEANS = {
@@ -109,3 +109,12 @@ def test_compare_on_a_missing_bag_is_a_one_line_error(bags, tmp_path, capsys):
     err = capsys.readouterr().err
     assert code == 2
     assert err.startswith('cf-recognition compare: error:') and err.count('\n') == 1
+
+
+def test_reg_covar_is_the_same_variance_floor_for_every_density_method():
+    factories = method_factories(n_components=2, reg_covar=0.25)
+    for method in ('EM-GMM', 'CFC', 'CFC (product)', 'Gaussian Bayes'):
+        assert factories[method]().reg_covar == 0.25, method
+    assert factories['EM-GMM']().n_components == 2
+    defaults = method_factories()
+    assert defaults['Gaussian Bayes']().reg_covar == defaults['EM-GMM']().reg_covar

@@ -1,0 +1,254 @@
+"""``ros2 run cf_recognition recorder``: record the FRI-like streams to a rosbag2, without ``ros2 bag``.
+
+Subscribes with ``raw=True`` (rclpy hands over the CDR bytes it received, nothing is decoded)
+and writes each message through ``bagio.BagWriter`` with its receive time on the node's clock
+as the bag log time, so the trainer's zero-order hold of labels works on live recordings too.
+
+Topics (parameter ``topics``, names relative to the node's namespace): by default the wrench,
+pose and ground-truth CF streams and the recognizer's outputs; a topic nobody publishes is
+simply absent from the bag. Entries ``name`` of a known topic or ``name:pkg/msg/Type`` are
+subscribed at start; other names are subscribed once they appear in the ROS graph with one type.
+Wrench and pose (parameter ``sensor_topics``) use a sensor-data QoS (best effort), the rest a
+reliable one.
+
+The bag is written into ``<output_path>.partial`` and renamed when it is closed: on SIGINT or
+SIGTERM the node stops, closes the bag (nothing it received is lost) and exits.
+"""
+from __future__ import annotations
+
+import importlib
+import signal
+import threading
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+
+from cf_recognition.bagio import STORAGES, BagWriter
+from cf_recognition.errors import CFRecognitionError
+
+#: types of the topics this package knows (relative names as in DESIGN.md)
+KNOWN_TOPIC_TYPES = {
+    'fri/wrench': 'geometry_msgs/msg/WrenchStamped',
+    'fri/pose': 'geometry_msgs/msg/PoseStamped',
+    'sim/contact_formation': 'std_msgs/msg/String',
+    'recognizer/contact_formation': 'std_msgs/msg/String',
+    'recognizer/posterior': 'diagnostic_msgs/msg/DiagnosticArray',
+    'recognizer/log_likelihoods': 'diagnostic_msgs/msg/DiagnosticArray',
+}
+DEFAULT_TOPICS = list(KNOWN_TOPIC_TYPES)
+DEFAULT_SENSOR_TOPICS = ['fri/wrench', 'fri/pose']
+
+#: longest wait in the executor before the stop flag is looked at again
+_SPIN_PERIOD_S = 0.1
+
+
+def message_class(msgtype: str):
+    """The rclpy message class of ``pkg/msg/Type`` (ValueError if unknown)."""
+    parts = msgtype.split('/')
+    if len(parts) != 3 or parts[1] != 'msg':
+        raise ValueError(f'message type {msgtype!r} is not of the form pkg/msg/Type')
+    try:
+        return getattr(importlib.import_module(f'{parts[0]}.msg'), parts[2])
+    except (ImportError, AttributeError) as err:
+        raise ValueError(f'message type {msgtype!r} is not installed: {err}') from err
+
+
+class RecorderNode(Node):
+    """Writes every message of the configured topics to one rosbag2."""
+
+    def __init__(self, **kwargs):
+        super().__init__('recorder', **kwargs)
+        self.declare_parameter('output_path', '', ParameterDescriptor(
+            description='bag directory to create (empty: cf_recording_<UTC time> in the '
+                        'working directory); must not exist', read_only=True))
+        self.declare_parameter('storage', 'mcap', ParameterDescriptor(
+            description=f'rosbag2 storage: one of {sorted(STORAGES)}', read_only=True))
+        self.declare_parameter('topics', DEFAULT_TOPICS, ParameterDescriptor(
+            description='topics to record: name (known or discovered type) or name:pkg/msg/Type',
+            read_only=True))
+        self.declare_parameter('sensor_topics', DEFAULT_SENSOR_TOPICS, ParameterDescriptor(
+            description='topics subscribed with a sensor-data (best-effort) QoS', read_only=True))
+        self.declare_parameter('queue_depth', 100, ParameterDescriptor(
+            description='subscription history depth (messages)', read_only=True))
+        self.declare_parameter('discovery_period_s', 1.0, ParameterDescriptor(
+            description='how often to look for topics of unknown type in the graph',
+            read_only=True))
+        self.add_on_set_parameters_callback(self._refuse_changes)
+        self._config = self._validated_parameters()
+
+        self.message_counts: dict[str, int] = {}
+        self.write_errors = 0
+        self._recorded: dict[str, object] = {}  # resolved topic -> subscription
+        self._pending: list[str] = []
+        self._writer = BagWriter(self._config['output_path'], storage=self._config['storage'])
+        self.output_path = self._writer.path
+        try:
+            for name, msgtype in self._config['topics']:
+                if msgtype is None:
+                    self._pending.append(name)
+                else:
+                    self._subscribe(name, msgtype)
+        except BaseException:
+            self._writer.abort()
+            raise
+        self._discovery_timer = None
+        if self._pending:
+            self._discovery_timer = self.create_timer(self._config['discovery_period_s'],
+                                                      self._discover)
+        self.get_logger().info(f'recording {len(self._config["topics"])} topic(s) to '
+                               f'{self.output_path} ({self._config["storage"]})')
+
+    def _refuse_changes(self, parameters) -> SetParametersResult:
+        names = ', '.join(p.name for p in parameters)
+        return SetParametersResult(successful=False,
+                                   reason=f'{names}: the recorder reads its parameters at start')
+
+    def _validated_parameters(self) -> dict:
+        """All parameters, checked in one place (ValueError names the bad one)."""
+        get = self.get_parameter
+        storage = get('storage').value
+        if storage not in STORAGES:
+            raise ValueError(f'storage {storage!r}: use one of {sorted(STORAGES)}')
+        output_path = get('output_path').value or datetime.now(timezone.utc).strftime(
+            'cf_recording_%Y%m%d_%H%M%S')
+        if Path(output_path).exists():
+            raise ValueError(f'output_path {output_path} exists: choose another or remove it')
+        depth = int(get('queue_depth').value)
+        if depth < 1:
+            raise ValueError(f'queue_depth must be >= 1, got {depth}')
+        period_s = float(get('discovery_period_s').value)
+        if not period_s > 0:
+            raise ValueError(f'discovery_period_s must be > 0, got {period_s}')
+        topics = []
+        for entry in get('topics').value:
+            name, _, msgtype = str(entry).partition(':')
+            name = name.strip()
+            if not name:
+                raise ValueError(f'topics: empty topic name in {entry!r}')
+            msgtype = msgtype.strip() or KNOWN_TOPIC_TYPES.get(name.lstrip('/'))
+            if msgtype is not None:
+                message_class(msgtype)
+            topics.append((name, msgtype))
+        if not topics:
+            raise ValueError('topics is empty: nothing to record')
+        sensor = {str(n).lstrip('/') for n in get('sensor_topics').value}
+        return {'storage': storage, 'output_path': output_path, 'queue_depth': depth,
+                'discovery_period_s': period_s, 'topics': topics, 'sensor_topics': sensor}
+
+    def _qos(self, name: str) -> QoSProfile:
+        sensor = name.lstrip('/') in self._config['sensor_topics']
+        return QoSProfile(
+            history=HistoryPolicy.KEEP_LAST, depth=self._config['queue_depth'],
+            reliability=ReliabilityPolicy.BEST_EFFORT if sensor else ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.VOLATILE)
+
+    def _subscribe(self, name: str, msgtype: str) -> None:
+        topic = self.resolve_topic_name(name)
+        self._recorded[topic] = self.create_subscription(
+            message_class(msgtype), name,
+            lambda cdr, topic=topic, msgtype=msgtype: self._on_message(topic, msgtype, cdr),
+            self._qos(name), raw=True)
+        self.message_counts.setdefault(topic, 0)
+
+    def _discover(self) -> None:
+        graph = dict(self.get_topic_names_and_types())
+        for name in list(self._pending):
+            resolved = self.resolve_topic_name(name)
+            types = graph.get(resolved, [])
+            if len(types) == 1:
+                self._pending.remove(name)
+                self._subscribe(name, types[0])
+                self.get_logger().info(f'found {resolved} [{types[0]}]: recording it')
+            elif len(types) > 1:
+                self.get_logger().warning(
+                    f'{resolved} has several types {types}: give one as {name}:pkg/msg/Type',
+                    throttle_duration_sec=30.0)
+        if not self._pending and self._discovery_timer is not None:
+            self._discovery_timer.cancel()
+
+    def _on_message(self, topic: str, msgtype: str, cdr: bytes) -> None:
+        if self._writer.closed:
+            return
+        try:
+            self._writer.write(topic, msgtype, self.get_clock().now().nanoseconds, cdr)
+        except (OSError, CFRecognitionError) as err:
+            self.write_errors += 1
+            self.get_logger().error(f'cannot write {topic} to {self.output_path}: {err}',
+                                    throttle_duration_sec=5.0)
+            return
+        self.message_counts[topic] += 1
+
+    @property
+    def total_messages(self) -> int:
+        """Messages written so far, all topics."""
+        return sum(self.message_counts.values())
+
+    def close(self) -> Path:
+        """Close the bag (idempotent); returns its path."""
+        if not self._writer.closed:
+            path = self._writer.close()
+            counts = ', '.join(f'{t}: {n}' for t, n in sorted(self.message_counts.items()))
+            # After SIGINT/SIGTERM the context is shut down and the node's logger cannot reach
+            # /rosout any more: log through a logger of no node then.
+            logger = self.get_logger() if self.context.ok() else \
+                rclpy.logging.get_logger('cf_recognition.recorder')
+            logger.info(f'closed {path}: {counts}')
+        return self._writer.path
+
+
+def _drain(executor: SingleThreadedExecutor, node: RecorderNode, max_s: float = 0.5) -> None:
+    """Write what has already arrived in the subscriptions' queues before the bag closes."""
+    deadline = time.monotonic() + max_s
+    while rclpy.ok() and time.monotonic() < deadline:
+        before = node.total_messages
+        executor.spin_once(timeout_sec=0.02)
+        if node.total_messages == before:
+            return
+
+
+def main(args=None) -> int:
+    """Run the recorder until SIGINT/SIGTERM, then close the bag cleanly.
+
+    The recorder handles the two signals itself (a flag polled every ``_SPIN_PERIOD_S``)
+    instead of through rclpy's handlers: with those, a SIGTERM now and then left the process
+    waiting in the executor, never reaching the code that closes the bag.
+    """
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+    previous = {signum: signal.signal(signum, lambda *_: stop.set())
+                for signum in (signal.SIGINT, signal.SIGTERM)}
+    node = None
+    status = 0
+    try:
+        node = RecorderNode()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while not stop.is_set() and rclpy.ok():
+            executor.spin_once(timeout_sec=_SPIN_PERIOD_S)
+        _drain(executor, node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (ValueError, CFRecognitionError) as err:
+        # Bad parameters or an output that exists: say so, exit non-zero.
+        logger = node.get_logger() if node is not None else rclpy.logging.get_logger('recorder')
+        logger.error(str(err))
+        status = 1
+    finally:
+        if node is not None:
+            node.close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+    return status
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

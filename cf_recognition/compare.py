@@ -61,7 +61,7 @@ class MethodResult:
     error: str | None = None
 
 
-def method_factories(n_components: int = 3, reg_covar: float | None = None
+def method_factories(n_components: int | str = 3, reg_covar: float | None = None
                      ) -> dict[str, Callable[[], object]]:
     """Method name -> zero-argument constructor of an unfitted classifier, in table order.
 
@@ -159,8 +159,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--test-b', nargs='+', metavar='BAG', default=None,
                         help='bags of another task sequence (task B): CSR of the models trained '
                              'on --train only (the sequence-independence test)')
-    parser.add_argument('--components', type=int, default=3,
-                        help='Gaussian components per CF of the EM-GMM (default 3)')
+    parser.add_argument('--components', type=_components, default=3, metavar='N|auto',
+                        help="Gaussian components per CF of the EM-GMM (default 3; 'auto': "
+                             'chosen per CF by BIC)')
     parser.add_argument('--reg-covar', type=float, default=None, metavar='VAR',
                         help='variance floor (standardised units) of EM-GMM, CFC and Gaussian '
                              'Bayes alike (default: their default, 1e-6)')
@@ -169,9 +170,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'paper_train_s, error}} (CSRs as fractions)')
 
 
+def _components(text: str) -> int | str:
+    if text == 'auto':
+        return text
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is neither an integer nor 'auto'") from None
+
+
 def _unknown_labels(labels: np.ndarray, known: Sequence[str]) -> dict[str, int]:
     names, counts = np.unique(labels, return_counts=True)
-    return {str(n): int(c) for n, c in zip(names, counts) if n not in set(known)}
+    known = set(known)
+    return {str(n): int(c) for n, c in zip(names, counts) if n not in known}
 
 
 def run(args: argparse.Namespace) -> int:

@@ -170,10 +170,13 @@ class CFClassifier:
         masks = [labels == cf for cf in cf_labels]
         for cf, mask in zip(cf_labels, masks):
             n_cf = int(mask.sum())
-            if n_cf < min_k or n_cf < 2:
+            if n_cf < min_k:
                 raise TrainingError(
-                    f'CF {cf!r} has {n_cf} samples, fewer than n_components={max(min_k, 2)}: '
+                    f'CF {cf!r} has {n_cf} samples, fewer than n_components={min_k}: '
                     'record more or lower n_components')
+            if n_cf < 2:
+                raise TrainingError(f'CF {cf!r} has {n_cf} sample, fewer than the 2 a mixture '
+                                    'needs: record more of it')
         mean = X.mean(axis=0)
         scale = X.std(axis=0)
         scale[~(scale > 0.0)] = 1.0  # a feature constant over all training data
@@ -247,6 +250,9 @@ class CFClassifier:
                 bic = mix.bic(Z)
                 if bic < best_bic:
                     best, best_bic = mix, bic
+            if best is None:
+                raise TrainingError(f'no mixture with {lo} or more components could be fitted '
+                                    f'to {n} samples: lower n_components_range or record more')
             return best
         order = np.random.default_rng(seed).permutation(n)
         n_hold = max(1, int(round(self.holdout_fraction * n)))

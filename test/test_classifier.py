@@ -113,6 +113,9 @@ def test_too_few_samples_names_the_cf():
         CFClassifier(n_components=3).fit(X[keep], y[keep])
     assert str(info.value) == ("CF 'v-f' has 2 samples, fewer than n_components=3: "
                                'record more or lower n_components')
+    keep[np.flatnonzero(y == 'v-f')[1:]] = False
+    with pytest.raises(TrainingError, match="CF 'v-f' has 1 sample, fewer than the 2"):
+        CFClassifier(n_components=1).fit(X[keep], y[keep])
 
 
 def test_input_errors():

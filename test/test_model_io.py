@@ -244,3 +244,22 @@ def test_unserialisable_metadata_is_refused(tmp_path):
     with pytest.raises(ModelFileError, match='not JSON-serialisable'):
         save_model(model, tmp_path / 'm.npz')
     assert not (tmp_path / 'm.npz').exists()
+
+
+def test_rejection_thresholds_round_trip(tmp_path):
+    model, X = _model(structure='per_signal', rejection_quantile=0.001)
+    path = save_model(model, tmp_path / 'reject.npz')
+    with np.load(path, allow_pickle=False) as npz:
+        stored = npz['rejection_log_likelihood']
+    assert np.array_equal(stored, model.classifier.rejection_thresholds_)
+    loaded = load_model(path).classifier
+    far = X[:50] + 1e3
+    assert np.array_equal(loaded.rejection_thresholds_, model.classifier.rejection_thresholds_)
+    assert loaded.is_unknown(loaded.log_likelihoods(far)).all()
+    assert np.array_equal(loaded.predict(far, reject_unknown=True),
+                          model.classifier.predict(far, reject_unknown=True))
+    # a model without thresholds has no such array and loads with None
+    plain, _ = _model()
+    with np.load(save_model(plain, tmp_path / 'plain.npz'), allow_pickle=False) as npz:
+        assert 'rejection_log_likelihood' not in npz.files
+    assert load_model(tmp_path / 'plain.npz').classifier.rejection_thresholds_ is None

@@ -67,7 +67,9 @@ class CFClassifier:
     log_priors_ : (n_cf,); mixtures_ : list (n_cf) of GaussianMixture ('joint') or of lists
     (d) of 1-D GaussianMixture ('per_signal'); n_components_ : dict label -> int ('joint') or
     list of int per signal ('per_signal'); rejection_thresholds_ : (n_cf,) or None;
-    fit_report_ : list of dict per CF; n_features_in_ : int.
+    fit_report_ : list of dict per CF (label, n_samples, n_components, converged, n_iter,
+    fit_s, mean_log_likelihood; with 'auto' and 'joint' also selection = {criterion, scores:
+    [[k, BIC or held-out mean log-likelihood], ...]}); n_features_in_ : int.
     """
 
     def __init__(self, n_components=3, structure: str = 'joint', covariance_type: str = 'full',
@@ -213,9 +215,13 @@ class CFClassifier:
                     self.n_components_[cf] = [int(m.n_components) for m in row]
                     converged = all(bool(m.converged_) for m in row)
                     n_iter = max(int(m.n_iter_) for m in row)
-                report.append({'label': cf, 'n_samples': int(mask.sum()),
-                               'n_components': self.n_components_[cf], 'converged': converged,
-                               'n_iter': n_iter, 'fit_s': time.perf_counter() - t0})
+                entry = {'label': cf, 'n_samples': int(mask.sum()),
+                         'n_components': self.n_components_[cf], 'converged': converged,
+                         'n_iter': n_iter, 'fit_s': time.perf_counter() - t0}
+                if self.n_components == 'auto' and self.structure == 'joint':
+                    entry['selection'] = {'criterion': self.selection,
+                                          'scores': mix.selection_scores_}
+                report.append(entry)
         not_converged = [r['label'] for r in report if not r['converged']]
         if not_converged:
             warnings.warn(f'EM did not converge for CF(s) {not_converged}: increase max_iter '
@@ -240,6 +246,7 @@ class CFClassifier:
         lo, hi = self.n_components_range
         hi = min(hi, n)
         candidates = range(lo, max(lo, hi) + 1)
+        scores = []  # [k, BIC] or [k, held-out mean log-likelihood], for the fit report
         if self.selection == 'bic':
             best, best_bic = None, np.inf
             for k in candidates:
@@ -248,11 +255,13 @@ class CFClassifier:
                 except TrainingError:
                     break  # too many components for these samples: stop growing
                 bic = mix.bic(Z)
+                scores.append([k, bic])
                 if bic < best_bic:
                     best, best_bic = mix, bic
             if best is None:
                 raise TrainingError(f'no mixture with {lo} or more components could be fitted '
                                     f'to {n} samples: lower n_components_range or record more')
+            best.selection_scores_ = scores
             return best
         order = np.random.default_rng(seed).permutation(n)
         n_hold = max(1, int(round(self.holdout_fraction * n)))
@@ -265,9 +274,12 @@ class CFClassifier:
                 ll = self._mixture(k, covariance_type, seed).fit(train).score(hold)
             except TrainingError:
                 break
+            scores.append([k, ll])
             if ll > best_ll:
                 best_k, best_ll = k, ll
-        return self._mixture(best_k, covariance_type, seed).fit(Z)
+        best = self._mixture(best_k, covariance_type, seed).fit(Z)
+        best.selection_scores_ = scores
+        return best
 
     # -- restoring (model files) ------------------------------------------------------------
     @classmethod

@@ -107,7 +107,8 @@ class FeatureExtractor:
         self._r = (float(-ref[0]), float(-ref[1]), float(-ref[2]), float(ref[3]))
 
     def __repr__(self) -> str:
-        return f'FeatureExtractor(reference_quaternion_xyzw={self.reference_quaternion_xyzw.tolist()})'
+        ref = self.reference_quaternion_xyzw.tolist()
+        return f'FeatureExtractor(reference_quaternion_xyzw={ref})'
 
     @property
     def feature_names(self) -> tuple[str, ...]:

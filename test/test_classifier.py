@@ -174,6 +174,10 @@ def test_auto_bic_recovers_true_component_counts(seed):
     assert clf.n_components_ == counts
     assert [r['n_components'] for r in clf.fit_report_] == [1, 2, 4]
     assert [m.n_components for m in clf.mixtures_] == [1, 2, 4]
+    for row, k_true in zip(clf.fit_report_, counts.values()):
+        ks, bics = zip(*row['selection']['scores'])
+        assert row['selection']['criterion'] == 'bic' and ks == tuple(range(1, 7))
+        assert ks[int(np.argmin(bics))] == k_true
 
 
 def test_auto_holdout_and_per_signal():

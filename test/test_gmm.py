@@ -204,7 +204,8 @@ def test_kmeans_finds_separated_clusters():
     centres = np.array([[0.0, 0.0], [10.0, 0.0], [0.0, 10.0], [10.0, 10.0]])
     X = np.vstack([rng.normal(c, 0.5, (100, 2)) for c in centres])
     labels, found = kmeans(X, 4, random_state=0)
-    assert sorted(int(np.argmin(np.linalg.norm(found - c, axis=1))) for c in centres) == [0, 1, 2, 3]
+    nearest = [int(np.argmin(np.linalg.norm(found - c, axis=1))) for c in centres]
+    assert sorted(nearest) == [0, 1, 2, 3]
     for block in range(4):
         assert len(set(labels[block * 100:(block + 1) * 100].tolist())) == 1
 

@@ -46,8 +46,9 @@ class RecordStats:
 class _Progress:
     """A one-line progress bar on stderr, redrawn at most 5 times a second."""
 
-    def __init__(self, total: int, stream=sys.stderr, width: int = 30):
-        self.total, self.stream, self.width = max(total, 1), stream, width
+    def __init__(self, total: int, stream=None, width: int = 30):
+        self.total, self.width = max(total, 1), width
+        self.stream = sys.stderr if stream is None else stream
         self.t0 = time.perf_counter()
         self._last = 0.0
 

@@ -58,7 +58,10 @@ class SimStats:
 class LwrCornerSim:
     """One run of ``task`` ('A', 'B', 'short', a path or a Task) drawn from ``seed``.
 
-    ``step_sample()`` advances 10 ms and returns a FriSample, or None once the task is over.
+    ``step_sample()`` advances one sample period (10 ms at the default ``sample_hz``) and returns
+    a FriSample, or None once the task is over. Physics runs at ``scene_config.physics_hz``
+    (1 kHz), the controller at ``control_hz`` (500 Hz; must divide the physics rate) and the
+    samples at ``sample_hz`` (must divide the control rate).
     Attributes: ``task``, ``plan`` (the realised set-points), ``duration_s``, ``n_samples``
     (how many samples the run has), ``stats`` (SimStats), ``time_s`` (simulated time).
     """
@@ -66,7 +69,7 @@ class LwrCornerSim:
     def __init__(self, task: str | Task, seed: int = 0, *, start_stamp_ns: int = 0,
                  scene_config: SceneConfig | None = None, gains: ImpedanceGains | None = None,
                  noise: FriNoiseModel | None = None, control_hz: float = 500.0,
-                 settle_s: float = 0.3):
+                 sample_hz: float = 100.0, settle_s: float = 0.3):
         self.task = load_task(task)
         self.seed = int(seed)
         base = scene_config or SceneConfig()
@@ -82,12 +85,13 @@ class LwrCornerSim:
             raise ValueError('control_hz must divide physics_hz')
         self._physics_per_control = int(round(physics_steps))
         self._control_dt_s = 1.0 / control_hz
-        controls = SAMPLE_PERIOD_NS * 1e-9 * control_hz
-        if abs(controls - round(controls)) > 1e-9:
-            raise ValueError('control_hz must be a multiple of 100 Hz')
+        controls = control_hz / sample_hz
+        if abs(controls - round(controls)) > 1e-9 or controls < 1:
+            raise ValueError(f'sample_hz={sample_hz} must divide control_hz={control_hz}')
         self._controls_per_sample = int(round(controls))
+        self.sample_period_ns = int(round(1e9 / sample_hz))
         self.duration_s = self.plan.duration_s
-        self.n_samples = int(math.floor(self.duration_s / (SAMPLE_PERIOD_NS * 1e-9) + 1e-9))
+        self.n_samples = int(math.floor(self.duration_s * sample_hz + 1e-9))
         self.scene = CornerScene(self.config)
         self._planes_points = np.tile(np.asarray(self.plan.corner_m), (3, 1))
         q0 = self._initial_joints()
@@ -151,13 +155,13 @@ class LwrCornerSim:
         label = label_contact_formation(vertices, self._planes_points, PLANE_NORMALS,
                                         self._in_contact, VERTEX_TOLERANCE_M)
         wrench, position_meas, quaternion_meas = self.fri.measure(
-            position, quaternion, rot, SAMPLE_PERIOD_NS * 1e-9)
+            position, quaternion, rot, self.sample_period_ns * 1e-9)
         st = self.stats
         st.samples += 1
         st.arm_contact_samples += int(self._arm_contact)
         st.max_true_force_n = max(st.max_true_force_n, self._true_force_n)
         st.label_counts[label] = st.label_counts.get(label, 0) + 1
-        return FriSample(self._start_stamp_ns + self._k * SAMPLE_PERIOD_NS, wrench,
+        return FriSample(self._start_stamp_ns + self._k * self.sample_period_ns, wrench,
                          position_meas, quaternion_meas, label)
 
     @property

@@ -1,0 +1,260 @@
+"""``lwr_sim``: the cube-in-corner simulator in real time, publishing FRI-like streams.
+
+A wall-clock timer at ``rate_hz`` x ``realtime_factor`` steps the pure simulator
+(:class:`cf_sim_bridge.sim.LwrCornerSim`) by one sample and publishes, in this order:
+
+- ``sim/contact_formation`` (std_msgs/String): the ground-truth CF — first, so a recorder's or
+  recognizer's zero-order hold gives the wrench and pose of the same tick this label;
+- ``fri/wrench`` (geometry_msgs/WrenchStamped, frame ``wrench_frame_id``): estimated external
+  wrench at the tool, in the tool frame;
+- ``fri/pose`` (geometry_msgs/PoseStamped, frame ``pose_frame_id``): measured tool pose.
+
+Wrench and pose carry one header stamp: the node's clock when the tick publishes. All topic
+names are relative (a namespace moves them). Every ``diagnostics_period_s`` the node publishes
+``/diagnostics`` (diagnostic_msgs/DiagnosticArray) with the achieved rate and the tick-interval
+jitter (p50/p99 of |interval - period|) over that period, sample count and the current CF.
+Starting the next run of a looped task (loading the scene) delays one tick by about 0.1 s. At the end of the task it either starts the next run
+(``end_of_task: loop``, seed + 1 each time, like one more demonstration) or stops publishing
+(``stop``).
+
+Run: ``ros2 run cf_recognition lwr_sim --ros-args --params-file config/lwr_sim.yaml``
+(or ``-p task:=B -p seed:=3``).
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseStamped, WrenchStamped
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from std_msgs.msg import String
+
+from cf_recognition.errors import CFRecognitionError
+from cf_sim_bridge.sim import LwrCornerSim
+from cf_sim_bridge.tasks import load_task
+
+NODE_NAME = 'lwr_sim'
+WRENCH_TOPIC = 'fri/wrench'
+POSE_TOPIC = 'fri/pose'
+LABEL_TOPIC = 'sim/contact_formation'
+END_OF_TASK_CHOICES = ('loop', 'stop')
+#: the simulator's control rate; the sample rate must divide it
+CONTROL_HZ = 500.0
+
+
+class ParameterError(CFRecognitionError, ValueError):
+    """A simulator-node parameter value that cannot be used."""
+
+
+@dataclass(frozen=True)
+class Param:
+    name: str
+    default: Any
+    description: str
+    read_only: bool = True
+    range: tuple[float, float] | None = None
+
+    def descriptor(self) -> ParameterDescriptor:
+        desc = ParameterDescriptor(name=self.name, description=self.description,
+                                   read_only=self.read_only)
+        if self.range is not None:
+            desc.floating_point_range = [FloatingPointRange(
+                from_value=float(self.range[0]), to_value=float(self.range[1]), step=0.0)]
+        return desc
+
+
+#: every parameter of the node; config/lwr_sim.yaml carries the same defaults
+PARAMETERS: tuple[Param, ...] = (
+    Param('task', 'A', "Task to run: a shipped task ('A', 'B', 'short') or a task YAML path."),
+    Param('seed', 0, 'Seed of the first run (variation and sensor noise); run k uses seed + k.'),
+    Param('rate_hz', 100.0, 'FRI sample rate (Hz): one sample per timer tick; must divide '
+          f'the {CONTROL_HZ:g} Hz control rate.', range=(1.0, CONTROL_HZ)),
+    Param('realtime_factor', 1.0, 'Simulated time per wall-clock time: the timer runs at '
+          'rate_hz x realtime_factor.', range=(0.01, 20.0)),
+    Param('end_of_task', 'loop', "At the end of the task: 'loop' (next run, seed + 1) or "
+          "'stop' (stop publishing).", read_only=False),
+    Param('wrench_frame_id', 'tool', 'header.frame_id of fri/wrench.', read_only=False),
+    Param('pose_frame_id', 'base', 'header.frame_id of fri/pose.', read_only=False),
+    Param('diagnostics_period_s', 1.0, 'Period of the /diagnostics status (s).',
+          range=(0.05, 60.0)),
+)
+_BY_NAME = {p.name: p for p in PARAMETERS}
+
+
+def validate_settings(settings: dict[str, Any]) -> None:
+    """Check a complete set of parameter values; raise ParameterError naming the bad one."""
+    for name, value in settings.items():
+        spec = _BY_NAME[name]
+        if spec.range is not None:
+            low, high = spec.range
+            if not (math.isfinite(value) and low <= value <= high):
+                raise ParameterError(f'{name}={value!r} is outside [{low:g}, {high:g}]')
+    if settings['end_of_task'] not in END_OF_TASK_CHOICES:
+        raise ParameterError(f"end_of_task={settings['end_of_task']!r} is not one of "
+                             f'{", ".join(END_OF_TASK_CHOICES)}')
+    per_sample = CONTROL_HZ / settings['rate_hz']
+    if abs(per_sample - round(per_sample)) > 1e-9:
+        raise ParameterError(f"rate_hz={settings['rate_hz']:g} does not divide the "
+                             f'{CONTROL_HZ:g} Hz control rate: use e.g. 100, 250 or 500')
+    if settings['seed'] < 0:
+        raise ParameterError(f"seed={settings['seed']} is negative: use a seed >= 0")
+    for key in ('wrench_frame_id', 'pose_frame_id'):
+        if not settings[key]:
+            raise ParameterError(f'{key} is empty: give a frame id')
+    load_task(settings['task'])        # TaskError names the shipped tasks
+
+
+class LwrSimNode(Node):
+    """The simulator node: see the module docstring. ``kwargs`` go to ``rclpy.node.Node``."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        for spec in PARAMETERS:
+            self.declare_parameter(spec.name, spec.default, spec.descriptor())
+        settings = {spec.name: self.get_parameter(spec.name).value for spec in PARAMETERS}
+        validate_settings(settings)
+        self._settings = settings
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+        self._label_pub = self.create_publisher(String, LABEL_TOPIC, 10)
+        self._wrench_pub = self.create_publisher(WrenchStamped, WRENCH_TOPIC, 10)
+        self._pose_pub = self.create_publisher(PoseStamped, POSE_TOPIC, 10)
+        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self._label_msg, self._wrench_msg, self._pose_msg = String(), WrenchStamped(), PoseStamped()
+
+        self.run_index = 0
+        self.sim = self._new_sim()
+        self.samples = 0
+        self.current_cf = ''
+        self.finished = False
+        self._intervals_s: list[float] = []      # tick intervals since the last report
+        self._last_tick_s: float | None = None
+        self._samples_at_report = 0
+        self._report_s = time.monotonic()
+        period_s = 1.0 / (settings['rate_hz'] * settings['realtime_factor'])
+        self._period_s = period_s
+        self._timer = self.create_timer(period_s, self._tick)
+        self._diag_timer = self.create_timer(settings['diagnostics_period_s'], self._report)
+        self.get_logger().info(
+            f"task {settings['task']} seed {settings['seed']}: {self.sim.duration_s:.1f} s per "
+            f"run at {settings['rate_hz']:g} Hz x {settings['realtime_factor']:g}")
+
+    def _new_sim(self) -> LwrCornerSim:
+        s = self._settings
+        return LwrCornerSim(s['task'], s['seed'] + self.run_index, sample_hz=s['rate_hz'])
+
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        settings = dict(self._settings)
+        for p in params:
+            if p.name in settings:
+                settings[p.name] = p.value
+        try:
+            validate_settings(settings)
+        except CFRecognitionError as err:
+            return SetParametersResult(successful=False, reason=str(err))
+        self._settings = settings
+        return SetParametersResult(successful=True)
+
+    def _tick(self) -> None:
+        now_s = time.monotonic()
+        if self._last_tick_s is not None:
+            self._intervals_s.append(now_s - self._last_tick_s)
+        self._last_tick_s = now_s
+        sample = self.sim.step_sample()
+        if sample is None:
+            self.sim.close()
+            if self._settings['end_of_task'] == 'stop':
+                self.finished = True
+                self._timer.cancel()
+                self.get_logger().info(f'task over after {self.samples} samples: stopped')
+                return
+            self.run_index += 1
+            self.sim = self._new_sim()
+            sample = self.sim.step_sample()
+        s = self._settings
+        self.current_cf = sample.contact_formation
+        self._label_msg.data = sample.contact_formation
+        self._label_pub.publish(self._label_msg)
+        stamp = self.get_clock().now().to_msg()
+        w, p, q = sample.wrench, sample.position, sample.quaternion_xyzw
+        wm = self._wrench_msg
+        wm.header.stamp, wm.header.frame_id = stamp, s['wrench_frame_id']
+        f, t = wm.wrench.force, wm.wrench.torque
+        f.x, f.y, f.z, t.x, t.y, t.z = (float(v) for v in w)
+        self._wrench_pub.publish(wm)
+        pm = self._pose_msg
+        pm.header.stamp, pm.header.frame_id = stamp, s['pose_frame_id']
+        pos, ori = pm.pose.position, pm.pose.orientation
+        pos.x, pos.y, pos.z = (float(v) for v in p)
+        ori.x, ori.y, ori.z, ori.w = (float(v) for v in q)
+        self._pose_pub.publish(pm)
+        self.samples += 1
+
+    def _report(self) -> None:
+        now_s = time.monotonic()
+        elapsed = now_s - self._report_s
+        rate = (self.samples - self._samples_at_report) / elapsed if elapsed > 0 else 0.0
+        self._report_s, self._samples_at_report = now_s, self.samples
+        if self._intervals_s:
+            jitter = np.abs(np.asarray(self._intervals_s) - self._period_s)
+            p50, p99 = (float(v) * 1e3 for v in np.percentile(jitter, [50, 99]))
+        else:
+            p50 = p99 = float('nan')
+        self._intervals_s.clear()
+        target = 1.0 / self._period_s
+        status = DiagnosticStatus(name=f'{self.get_name()}: simulator', hardware_id='pybullet')
+        if self.finished:
+            status.level, status.message = DiagnosticStatus.OK, 'task finished, stopped'
+        elif rate < 0.9 * target:
+            status.level = DiagnosticStatus.WARN
+            status.message = f'publishing at {rate:.1f} Hz, below {target:.1f} Hz'
+        else:
+            status.level, status.message = DiagnosticStatus.OK, f'publishing at {rate:.1f} Hz'
+        values = {
+            'rate_hz': f'{rate:.2f}', 'target_rate_hz': f'{target:.2f}',
+            'jitter_p50_ms': f'{p50:.3f}', 'jitter_p99_ms': f'{p99:.3f}',
+            'samples': str(self.samples), 'contact_formation': self.current_cf,
+            'task': str(self._settings['task']), 'run': str(self.run_index),
+            'seed': str(self._settings['seed'] + self.run_index),
+            'sim_time_s': f'{self.sim.time_s:.2f}',
+        }
+        status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self._diag_pub.publish(msg)
+
+    def destroy_node(self) -> None:
+        self.sim.close()
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``ros2 run cf_recognition lwr_sim``; returns the exit status."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = LwrSimNode()
+        rclpy.spin(node)
+    except (CFRecognitionError, ParameterException) as err:
+        sys.stderr.write(f'{NODE_NAME}: error: {err}\n')
+        return 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,22 @@
+# ros2 run cf_recognition lwr_sim --ros-args --params-file config/lwr_sim.yaml
+# The PyBullet cube-in-corner simulator in real time (cf_sim_bridge/sim_node.py).
+# Tasks are YAML set-point scripts: the shipped ones are cf_sim_bridge/tasks/{A,B,short}.yaml
+# (format in cf_sim_bridge/tasks.py); give `task` a path to run your own.
+lwr_sim:
+  ros__parameters:
+    # Task: A (fs v-f fs e-f fs ef-2f f-f 2f-2f 3f-3f f-f fs), B (fs f-f 2f-2f f-f fs),
+    # short (a 10 s test task) or the path of a task YAML file. Read once at start.
+    task: A
+    # Seed of the first run (variation of the run and sensor noise); run k uses seed + k.
+    seed: 0
+    # FRI sample rate (Hz): one sample per timer tick; must divide the 500 Hz control rate.
+    rate_hz: 100.0
+    # Simulated time per wall-clock time (the timer runs at rate_hz x realtime_factor).
+    realtime_factor: 1.0
+    # At the end of the task: loop (next run, seed + 1) or stop (stop publishing).
+    end_of_task: loop
+    # header.frame_id of fri/wrench (the tool frame) and fri/pose (the base frame).
+    wrench_frame_id: tool
+    pose_frame_id: base
+    # Period of the /diagnostics status (s).
+    diagnostics_period_s: 1.0

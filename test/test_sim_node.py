@@ -1,0 +1,110 @@
+"""The lwr_sim node over real DDS: a separate process publishing at 100 Hz; parameter checks."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from geometry_msgs.msg import PoseStamped, WrenchStamped  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.qos import qos_profile_sensor_data  # noqa: E402
+from std_msgs.msg import String  # noqa: E402
+
+from cf_recognition.errors import CFRecognitionError  # noqa: E402
+from cf_sim_bridge.labeller import CONTACT_FORMATIONS, OTHER  # noqa: E402
+from cf_sim_bridge.sim_node import LwrSimNode  # noqa: E402
+
+WINDOW_S = 3.0
+STARTUP_TIMEOUT_S = 20.0
+
+
+def _stamp_ns(msg) -> int:
+    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+
+def test_node_publishes_at_100_hz(rclpy_context, ros_domain_id):
+    proc = subprocess.Popen(
+        [sys.executable, '-m', 'cf_sim_bridge.sim_node', '--ros-args', '-r', '__ns:=/cell',
+         '-p', 'task:=short', '-p', 'end_of_task:=loop', '-p', 'seed:=4'],
+        env=dict(os.environ), stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    node = Node('sim_probe', context=rclpy_context)
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    executor.add_node(node)
+    got = {'wrench': [], 'pose': [], 'label': [], 'diag': []}
+    node.create_subscription(WrenchStamped, '/cell/fri/wrench',
+                             lambda m: got['wrench'].append((time.monotonic(), m)),
+                             qos_profile_sensor_data)
+    node.create_subscription(PoseStamped, '/cell/fri/pose', lambda m: got['pose'].append(m),
+                             qos_profile_sensor_data)
+    node.create_subscription(String, '/cell/sim/contact_formation',
+                             lambda m: got['label'].append(m.data), 10)
+    node.create_subscription(DiagnosticArray, '/diagnostics', lambda m: got['diag'].append(m), 10)
+    try:
+        deadline = time.monotonic() + STARTUP_TIMEOUT_S
+        while not got['wrench'] and time.monotonic() < deadline and proc.poll() is None:
+            executor.spin_once(timeout_sec=0.05)
+        assert got['wrench'], f'no fri/wrench within {STARTUP_TIMEOUT_S} s ' \
+                              f'(node exit status {proc.poll()})'
+        for key in got:
+            got[key].clear()
+        end = time.monotonic() + WINDOW_S
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.02)
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            output = proc.communicate(timeout=10)[0].decode(errors='replace')
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            output = proc.communicate()[0].decode(errors='replace')
+        executor.shutdown()
+        node.destroy_node()
+    arrivals = np.array([t for t, _ in got['wrench']])
+    rate_hz = (len(arrivals) - 1) / (arrivals[-1] - arrivals[0])
+    assert 90.0 < rate_hz < 110.0, output
+    stamps = np.array([_stamp_ns(m) for _, m in got['wrench']])
+    assert np.all(np.diff(stamps) > 0)
+    assert abs(np.median(np.diff(stamps)) - 10_000_000) < 1_000_000
+    # wrench and pose of one tick share a stamp; frames as configured
+    pose_stamps = {_stamp_ns(m) for m in got['pose']}
+    assert len(pose_stamps & set(stamps.tolist())) > 0.9 * len(stamps)
+    assert {m.header.frame_id for _, m in got['wrench']} == {'tool'}
+    assert {m.header.frame_id for m in got['pose']} == {'base'}
+    assert set(got['label']) <= set(CONTACT_FORMATIONS) | {OTHER} and len(got['label']) > 200
+    statuses = [s for m in got['diag'] for s in m.status if s.name.startswith('lwr_sim')]
+    assert statuses, 'no lwr_sim status on /diagnostics'
+    values = {kv.key: kv.value for kv in statuses[-1].values}
+    assert 80.0 < float(values['rate_hz']) < 120.0 and int(values['samples']) > 100
+    assert values['contact_formation'] in set(CONTACT_FORMATIONS) | {OTHER}
+    assert proc.returncode == 0, output
+
+
+@pytest.mark.parametrize('name, value, message', [
+    ('rate_hz', 300.0, 'does not divide'),
+    ('task', 'nosuch', "no task 'nosuch'"),
+    ('end_of_task', 'rewind', 'end_of_task'),
+])
+def test_bad_parameters_are_refused_with_a_reason(rclpy_context, name, value, message):
+    with pytest.raises(CFRecognitionError, match=message):
+        LwrSimNode(context=rclpy_context, parameter_overrides=[Parameter(name, value=value)])
+
+
+def test_live_parameter_changes_are_validated(rclpy_context):
+    node = LwrSimNode(context=rclpy_context, parameter_overrides=[
+        Parameter('task', value='short')])
+    try:
+        result = node.set_parameters([Parameter('end_of_task', value='sometimes')])[0]
+        assert not result.successful and 'end_of_task' in result.reason
+        assert node.set_parameters([Parameter('end_of_task', value='stop')])[0].successful
+        assert not node.set_parameters([Parameter('seed', value=5)])[0].successful  # read-only
+    finally:
+        node.destroy_node()

@@ -1,0 +1,75 @@
+"""`cf-recognition simulate` / simulate_to_bag: real rosbag2 files read back with rosbags."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rosbags.highlevel import AnyReader
+
+from cf_recognition import cli
+from cf_recognition.bagio import (LABEL_TOPIC, POSE_TOPIC, POSE_TYPE, TYPESTORE, WRENCH_TOPIC,
+                                  WRENCH_TYPE)
+from cf_sim_bridge.record import simulate_to_bag
+from cf_sim_bridge.sim import LwrCornerSim
+
+
+def read_bag(path: Path):
+    """Per topic: (msgtype, count, [(log time, message), ...])."""
+    out = {}
+    with AnyReader([path], default_typestore=TYPESTORE) as reader:
+        for conn in reader.connections:
+            out[conn.topic] = (conn.msgtype, conn.msgcount, [])
+        for conn, log_time, raw in reader.messages():
+            out[conn.topic][2].append((log_time, reader.deserialize(raw, conn.msgtype)))
+    return out
+
+
+def _stamp_ns(msg) -> int:
+    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+
+def test_simulate_to_bag_reads_back_with_the_sim_samples(tmp_path):
+    out = tmp_path / 'run_short'
+    stats = simulate_to_bag('short', 5, out)
+    assert out.is_dir() and not (tmp_path / 'run_short.partial').exists()
+    bag = read_bag(out)
+    n = stats.samples
+    assert n > 900 and stats.sim_s == pytest.approx(n * 0.01, abs=0.011)
+    assert {topic: (t, c) for topic, (t, c, _) in bag.items()} == {
+        WRENCH_TOPIC: (WRENCH_TYPE, n), POSE_TOPIC: (POSE_TYPE, n),
+        LABEL_TOPIC: ('std_msgs/msg/String', n)}
+    wrench, pose, label = (bag[t][2] for t in (WRENCH_TOPIC, POSE_TOPIC, LABEL_TOPIC))
+    for (tw, w), (tp, p), (tl, _) in zip(wrench, pose, label):
+        assert tw == tp == tl == _stamp_ns(w) == _stamp_ns(p)     # log time = one shared stamp
+        assert w.header.frame_id == 'tool' and p.header.frame_id == 'base'
+    assert np.all(np.diff([t for t, _ in wrench]) == 10_000_000)
+    labels = [m.data for _, m in label]
+    assert [lab for lab, _ in stats.label_runs] == [lab for i, lab in enumerate(labels)
+                                                    if i == 0 or labels[i - 1] != lab]
+    # the bag holds exactly what the simulator produced for this seed
+    with LwrCornerSim('short', seed=5) as sim:
+        first = [sim.step_sample() for _ in range(50)]
+    for s, (_, w), (_, p), (_, lab) in zip(first, wrench, pose, label):
+        f, t = w.wrench.force, w.wrench.torque
+        np.testing.assert_array_equal([f.x, f.y, f.z, t.x, t.y, t.z], s.wrench)
+        o = p.pose.orientation
+        np.testing.assert_array_equal([o.x, o.y, o.z, o.w], s.quaternion_xyzw)
+        assert lab.data == s.contact_formation
+
+
+def test_simulate_cli_sqlite3_and_errors(tmp_path, capsys):
+    out = tmp_path / 'run_b'
+    assert cli.main(['simulate', '--task', 'short', '--seed', '2', '--out', str(out),
+                     '--storage', 'sqlite3']) == 0
+    captured = capsys.readouterr()
+    assert 'x real time' in captured.out and 'labels (samples of 10 ms' in captured.out
+    assert '100.0%' in captured.err                      # the progress bar finished
+    assert list(out.glob('*.db3')) and read_bag(out)[WRENCH_TOPIC][1] > 900
+    # an existing bag is refused, an unknown task is named: one line each, exit status 2
+    assert cli.main(['simulate', '--task', 'short', '--out', str(out), '--no-progress']) == 2
+    assert 'exists' in capsys.readouterr().err
+    assert cli.main(['simulate', '--task', 'nosuch', '--out', str(tmp_path / 'x'),
+                     '--no-progress']) == 2
+    err = capsys.readouterr().err
+    assert "no task 'nosuch'" in err and not (tmp_path / 'x').exists()

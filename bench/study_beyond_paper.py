@@ -1,0 +1,394 @@
+#!/usr/bin/env python3
+"""Issue 6, "Measure and report": temporal smoothing, unknown rejection, BIC components.
+
+On simulated runs (PyBullet, ``cf_sim_bridge``) this prints side by side the paper's plain
+EM-GMM classifier (per-sample winner) and the same model followed by the sticky-HMM forward
+filter (``cf_recognition.smoothing.StickyHMM``):
+
+- CSR (classification success rate, over samples whose ground truth is a trained CF);
+- the number of CF switches of the output against the ground truth's;
+- the median detection delay at ground-truth transitions (ms);
+
+then, for unknown-CF rejection, the fraction of samples called ``unknown`` on normal runs
+against an out-of-distribution run (the cube pressed much harder than in training), and the
+number of components BIC chooses per CF.
+
+Everything that is tuned is tuned on the training run only: the dwell time from the training
+labels' mean run length, the rejection quantile on a held-out split of the training run.
+The test runs are only scored.
+
+    .venv/bin/python bench/study_beyond_paper.py [--out DIR] [--reuse]
+
+Bags go to ``--out`` (default: a fresh temporary directory), never into the repository.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+from cf_recognition.smoothing import StickyHMM, count_switches, mean_dwell_time_s
+
+OTHER = 'other'
+SAMPLE_RATE_HZ = 100.0
+
+# Targets from issue 6.
+TARGET_CSR_SMOOTHED = 0.99
+TARGET_SWITCH_RATIO = 1.2
+TARGET_DELAY_MS = 50.0
+TARGET_UNKNOWN_NORMAL = 0.01
+TARGET_UNKNOWN_OOD = 0.90
+
+
+@dataclass
+class Run:
+    """One simulated recording: what to simulate and where its bag goes."""
+    name: str
+    task: str        # 'A', 'B' or a task file path
+    seed: int
+    role: str        # 'train', 'test' or 'ood'
+
+
+@dataclass
+class Scores:
+    """The per-sample outputs of one method on one run, and its figures."""
+    csr: float
+    switches: int
+    true_switches: int
+    delays_ms: np.ndarray      # one per detected ground-truth transition
+    missed: int                # transitions never detected before the next one
+    n_transitions: int
+
+
+# ---------------------------------------------------------------------- simulation
+
+
+def _simulate(task: str, seed: int, bag: str) -> float:
+    """Simulate one run into ``bag``; returns the wall time (s). Runs in a worker process."""
+    from cf_sim_bridge.record import simulate_to_bag
+    from cf_sim_bridge.tasks import load_task
+    t0 = time.perf_counter()
+    simulate_to_bag(load_task(task), seed, bag, progress=False)
+    return time.perf_counter() - t0
+
+
+def simulate_runs(runs: list[Run], out: Path, reuse: bool) -> dict[str, Path]:
+    """Bags of every run (simulated in parallel on two workers unless reused)."""
+    bags = {run.name: out / run.name for run in runs}
+    todo = [run for run in runs if not (reuse and bags[run.name].exists())]
+    if todo:
+        with ProcessPoolExecutor(max_workers=min(2, os.cpu_count() or 1)) as pool:
+            futures = {run.name: pool.submit(_simulate, run.task, run.seed, str(bags[run.name]))
+                       for run in todo}
+            for name, future in futures.items():
+                print(f'  simulated {name} in {future.result():.1f} s', file=sys.stderr)
+    return bags
+
+
+# ---------------------------------------------------------------------- metrics
+
+
+def transition_onsets(truth: np.ndarray) -> list[int]:
+    """Indices where a new trained CF begins (the first sample of its run).
+
+    ``other`` samples (transitions) are skipped: fs, other, other, v-f has one onset, at the
+    first v-f sample; a CF that resumes after ``other`` (fs, other, fs) is no transition.
+    """
+    onsets, previous = [], None
+    for i, label in enumerate(truth):
+        if label == OTHER:
+            continue
+        if previous is not None and label != previous:
+            onsets.append(i)
+        previous = label
+    return onsets
+
+
+def score(predicted: np.ndarray, truth: np.ndarray, stamps_ns: np.ndarray) -> Scores:
+    """CSR, switches and detection delays of one output sequence against the ground truth.
+
+    predicted, truth : str arrays (n,); stamps_ns : int64 (n,).
+    Delay at a transition into CF c at onset i: time from sample i to the first sample
+    j >= i (before the next onset) whose output is c; 0 when the output already is c.
+    """
+    known = truth != OTHER
+    csr = float(np.mean(predicted[known] == truth[known]))
+    onsets = transition_onsets(truth)
+    ends = onsets[1:] + [truth.size]
+    delays, missed = [], 0
+    for start, end in zip(onsets, ends):
+        hits = np.flatnonzero(predicted[start:end] == truth[start])
+        if hits.size == 0:
+            missed += 1
+        else:
+            delays.append((stamps_ns[start + hits[0]] - stamps_ns[start]) * 1e-6)
+    return Scores(csr=csr, switches=count_switches(predicted),
+                  true_switches=count_switches(truth[known]), delays_ms=np.array(delays),
+                  missed=missed, n_transitions=len(onsets))
+
+
+# ---------------------------------------------------------------------- study
+
+
+@dataclass
+class Recording:
+    """One loaded run: raw features, ground truth and stamps."""
+    name: str
+    features: np.ndarray     # (n, 12)
+    truth: np.ndarray        # (n,) str
+    stamps_ns: np.ndarray    # (n,) int64
+
+
+def load_recordings(bags: dict[str, Path], extractor_from: str):
+    """Every bag as a Recording, features relative to the training run's mean orientation."""
+    from cf_recognition.dataset import load_dataset
+    from cf_recognition.features import FeatureExtractor
+    datasets = {name: load_dataset([bag], keep_other=True) for name, bag in bags.items()}
+    extractor = FeatureExtractor.fitted(datasets[extractor_from].quaternion)
+    return {name: Recording(name, extractor.transform(d.wrench, d.position, d.quaternion),
+                            np.asarray(d.labels).astype(str), np.asarray(d.stamps_ns))
+            for name, d in datasets.items()}
+
+
+def training_rows(rec: Recording) -> np.ndarray:
+    """Rows used for fitting: every sample with a CF label (``other`` left out)."""
+    return rec.truth != OTHER
+
+
+def winners(labels: tuple[str, ...], log_scores: np.ndarray) -> np.ndarray:
+    """Column argmax of (n, C) scores as labels (n,)."""
+    return np.asarray(labels)[np.argmax(log_scores, axis=1)]
+
+
+def alternating_blocks(n: int, block: int) -> np.ndarray:
+    """bool (n,): True on even blocks of ``block`` consecutive samples (the fitting half)."""
+    return (np.arange(n) // block) % 2 == 0
+
+
+def choose_rejection_quantile(classifier_kwargs: dict, rec: Recording, grid: list[float],
+                              allowed_unknown: float, block: int):
+    """Largest quantile whose held-out unknown fraction stays <= allowed_unknown.
+
+    Fit on even blocks of ``block`` samples of the training run, thresholds at quantile q of
+    the fitting half's own log-likelihoods, unknown fraction on the odd blocks.
+    Returns (chosen q or the smallest of the grid, {q: held-out unknown fraction}).
+    """
+    from cf_recognition.classifier import CFClassifier
+    rows = training_rows(rec)
+    fit_half = alternating_blocks(rec.truth.size, block) & rows
+    held_out = ~alternating_blocks(rec.truth.size, block) & rows
+    held_out_unknown = {}
+    for q in grid:
+        clf = CFClassifier(**classifier_kwargs, rejection_quantile=q)
+        clf.fit(rec.features[fit_half], rec.truth[fit_half])
+        ll = clf.log_likelihoods(rec.features[held_out])
+        held_out_unknown[q] = float(np.mean(clf.is_unknown(ll)))
+    ok = [q for q in grid if held_out_unknown[q] <= allowed_unknown]
+    return (max(ok) if ok else min(grid)), held_out_unknown
+
+
+def filter_speed_us(hmm: StickyHMM, log_likelihoods: np.ndarray) -> tuple[float, float]:
+    """Median µs per sample of ``filter`` (batch) and of ``update`` (online), 5 repeats."""
+    batch, online = [], []
+    rows = log_likelihoods[:2000]
+    for _ in range(5):
+        t0 = time.perf_counter()
+        hmm.filter(log_likelihoods)
+        batch.append((time.perf_counter() - t0) / log_likelihoods.shape[0])
+        hmm.reset()
+        t0 = time.perf_counter()
+        for row in rows:
+            hmm.update(row)
+        online.append((time.perf_counter() - t0) / rows.shape[0])
+    hmm.reset()
+    return float(np.median(batch)) * 1e6, float(np.median(online)) * 1e6
+
+
+def _yes(ok: bool) -> str:
+    return 'yes' if ok else 'NO'
+
+
+def _delay(scores: Scores) -> str:
+    return f'{np.median(scores.delays_ms):7.0f}' if scores.delays_ms.size else '      -'
+
+
+def smoothing_table(models: dict, tests: list[Recording], dwell_time_s: float) -> list[str]:
+    """Lines of the side-by-side table and of the target check."""
+    lines = [f'{"run":<12} {"method":<22} {"CSR %":>7} {"switches":>8} {"true":>5} '
+             f'{"ratio":>6} {"delay p50 ms":>12} {"settled p50 ms":>14} {"detected":>9}']
+    checks = []
+    for rec in tests:
+        for model_name, clf in models.items():
+            ll = clf.log_likelihoods(rec.features)
+            hmm = StickyHMM(len(clf.labels_), dwell_time_s=dwell_time_s,
+                            sample_rate_hz=SAMPLE_RATE_HZ)
+            outputs = {model_name: winners(clf.labels_, ll + clf.log_priors_),
+                       f'{model_name} + HMM': winners(clf.labels_, hmm.filter(ll))}
+            for method, predicted in outputs.items():
+                s = score(predicted, rec.truth, rec.stamps_ns)
+                settled = score_settled(predicted, rec.truth, rec.stamps_ns)
+                ratio = s.switches / max(s.true_switches, 1)
+                lines.append(
+                    f'{rec.name:<12} {method:<22} {100 * s.csr:7.2f} {s.switches:8d} '
+                    f'{s.true_switches:5d} {ratio:6.2f} {_delay(s):>12} {_delay(settled):>14} '
+                    f'{s.n_transitions - s.missed:>4d}/{s.n_transitions:<4d}')
+                if method.endswith('+ HMM'):
+                    checks.append(
+                        f'  {rec.name}, {method}: CSR >= 99 %: {_yes(s.csr >= TARGET_CSR_SMOOTHED)}'
+                        f'; switches <= 1.2x true: {_yes(ratio <= TARGET_SWITCH_RATIO)}'
+                        f'; median delay <= 50 ms: '
+                        f'{_yes(s.delays_ms.size > 0 and np.median(s.delays_ms) <= TARGET_DELAY_MS)}')
+    return lines + ['targets met (smoothed):'] + checks
+
+
+def score_settled(predicted: np.ndarray, truth: np.ndarray, stamps_ns: np.ndarray,
+                  settle_samples: int = 10) -> Scores:
+    """Like ``score``, but a transition counts as detected only once the output has been the
+    new CF for ``settle_samples`` consecutive samples (100 ms at 100 Hz); the delay runs to
+    the first sample of that stretch."""
+    known = truth != OTHER
+    onsets = transition_onsets(truth)
+    ends = onsets[1:] + [truth.size]
+    delays, missed = [], 0
+    for start, end in zip(onsets, ends):
+        hit = (predicted[start:end] == truth[start]).astype(int)
+        if hit.size >= settle_samples:
+            runs = np.convolve(hit, np.ones(settle_samples, int), mode='valid')
+            full = np.flatnonzero(runs == settle_samples)
+        else:
+            full = np.array([], int)
+        if full.size == 0:
+            missed += 1
+        else:
+            delays.append((stamps_ns[start + full[0]] - stamps_ns[start]) * 1e-6)
+    return Scores(csr=float(np.mean(predicted[known] == truth[known])),
+                  switches=count_switches(predicted), true_switches=count_switches(truth[known]),
+                  delays_ms=np.array(delays), missed=missed, n_transitions=len(onsets))
+
+
+def main(argv: list[str] | None = None) -> int:
+    from cf_recognition.classifier import CFClassifier
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument('--out', type=Path, default=None,
+                        help='directory for the bags (default: a new temporary directory)')
+    parser.add_argument('--reuse', action='store_true',
+                        help='reuse bags already in --out instead of simulating again')
+    parser.add_argument('--components', type=int, default=3,
+                        help='components per CF of the plain model (default 3, the paper)')
+    parser.add_argument('--reg-covar', type=float,
+                        default=CFClassifier().reg_covar,
+                        help='variance floor of every mixture, standardised units (default: '
+                             "CFClassifier's default)")
+    parser.add_argument('--ood-task', default='ood_heavy',
+                        help='task of the out-of-distribution run (default ood_heavy: task B '
+                             'pressed about 5x harder)')
+    args = parser.parse_args(argv)
+
+    out = args.out or Path(tempfile.mkdtemp(prefix='cf_study_'))
+    out.mkdir(parents=True, exist_ok=True)
+    runs = [Run('A seed 1', 'A', 1, 'train'), Run('A seed 2', 'A', 2, 'test'),
+            Run('B seed 3', 'B', 3, 'test'), Run('OOD seed 4', args.ood_task, 4, 'ood')]
+    print(f'bags in {out}', file=sys.stderr)
+    bags = simulate_runs([Run(r.name.replace(' ', '_'), r.task, r.seed, r.role) for r in runs],
+                         out, args.reuse)
+    bags = {r.name: bags[r.name.replace(' ', '_')] for r in runs}
+    recs = load_recordings(bags, extractor_from='A seed 1')
+    train = recs['A seed 1']
+    tests = [recs['A seed 2'], recs['B seed 3']]
+    ood = recs['OOD seed 4']
+    rows = training_rows(train)
+    base = dict(reg_covar=args.reg_covar, random_state=0)
+
+    # Dwell time from the training labels only: mean run length of the labelled CFs.
+    dwell_time_s = mean_dwell_time_s(train.truth, SAMPLE_RATE_HZ, ignore=(OTHER,))
+    with threadpool_limits(limits=1):
+        t0 = time.perf_counter()
+        plain = CFClassifier(n_components=args.components, **base).fit(
+            train.features[rows], train.truth[rows])
+        plain_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        auto = CFClassifier(n_components='auto', selection='bic', **base).fit(
+            train.features[rows], train.truth[rows])
+        auto_s = time.perf_counter() - t0
+
+    hmm = StickyHMM(len(plain.labels_), dwell_time_s=dwell_time_s, sample_rate_hz=SAMPLE_RATE_HZ)
+    print(f'Issue 6 study: train on {train.name} ({int(rows.sum())} labelled samples), test on '
+          f'{", ".join(t.name for t in tests)}; EM-GMM full covariance, reg_covar='
+          f'{args.reg_covar:g}')
+    print(f'Smoothing: dwell time {dwell_time_s:.2f} s = mean CF run length of the training '
+          f'labels -> switch probability {hmm.switch_probability:.5f} per 10 ms sample')
+    print()
+    models = {f'EM-GMM k={args.components}': plain, 'EM-GMM k=BIC': auto}
+    for line in smoothing_table(models, tests, dwell_time_s):
+        print(line)
+    batch_us, online_us = filter_speed_us(hmm, plain.log_likelihoods(tests[0].features))
+    print(f'filter cost ({len(plain.labels_)} CFs): batch {batch_us:.1f} µs/sample, online '
+          f'update {online_us:.1f} µs/sample (median of 5)')
+    print('delay: time from the first sample of a new ground-truth CF to the first output of '
+          'it; settled: to the start of 100 ms of uninterrupted output of it. detected: '
+          'transitions with such an output before the next one.')
+
+    print()
+    print(f'Components per CF chosen by BIC over 1-8 (fit {auto_s:.2f} s; fixed k={args.components}: '
+          f'{plain_s:.2f} s):')
+    print(f'  {"CF":<8} {"samples":>8} {"BIC k":>6}')
+    for entry in auto.fit_report_:
+        print(f'  {entry["label"]:<8} {entry["n_samples"]:8d} {entry["n_components"]!s:>6}')
+
+    print()
+    grid = [0.0002, 0.0005, 0.001, 0.002, 0.005, 0.01, 0.02]
+    allowed = TARGET_UNKNOWN_NORMAL / 2
+    block = 50
+    q, held_out = choose_rejection_quantile(dict(n_components=args.components, **base), train,
+                                            grid, allowed, block)
+    print(f'Unknown rejection: quantile q chosen on the training run only: fit on alternating '
+          f'{block * 10} ms blocks, the largest q of the grid whose unknown fraction on the '
+          f'other blocks is <= {100 * allowed:g} %:')
+    print('  held-out unknown % by q: ' + ', '.join(
+        f'{k:g}: {100 * v:.2f}' for k, v in held_out.items()) + f'  -> q = {q:g}'
+        + ('' if held_out[q] <= allowed else ' (none met it: the smallest q of the grid)'))
+    with threadpool_limits(limits=1):
+        rejecting = CFClassifier(n_components=args.components, rejection_quantile=q,
+                                 **base).fit(train.features[rows], train.truth[rows])
+    print(f'  {"run / segment":<38} {"samples":>8} {"unknown %":>10} {"target":>8} {"met":>4}')
+    normal_ok = []
+    for rec in tests:
+        known = rec.truth != OTHER
+        u = rejecting.is_unknown(rejecting.log_likelihoods(rec.features[known]))
+        normal_ok.append(u.mean() <= TARGET_UNKNOWN_NORMAL)
+        print(f'  {rec.name + " (normal run)":<38} {known.sum():8d} {100 * u.mean():10.2f} '
+              f'{"<= 1":>8} {_yes(normal_ok[-1]):>4}')
+    ood_u = rejecting.is_unknown(rejecting.log_likelihoods(ood.features))
+    contact = (ood.truth != 'fs') & (ood.truth != OTHER)
+    print(f'  {ood.name + " in contact (the OOD part)":<38} {contact.sum():8d} '
+          f'{100 * ood_u[contact].mean():10.2f} {">= 90":>8} '
+          f'{_yes(ood_u[contact].mean() >= TARGET_UNKNOWN_OOD):>4}')
+    free = ood.truth == 'fs'
+    print(f'  {ood.name + " free space (not OOD)":<38} {free.sum():8d} '
+          f'{100 * ood_u[free].mean():10.2f} {"-":>8} {"":>4}')
+    print('  for reference, not used for any choice: unknown % over the whole q grid')
+    print(f'  {"q":>8} ' + ' '.join(f'{r.name:>10}' for r in tests) + f' {"OOD contact":>12}')
+    for qq in grid:
+        with threadpool_limits(limits=1):
+            clf = CFClassifier(n_components=args.components, rejection_quantile=qq,
+                               **base).fit(train.features[rows], train.truth[rows])
+        cells = []
+        for rec in tests:
+            known = rec.truth != OTHER
+            cells.append(100 * clf.is_unknown(clf.log_likelihoods(rec.features[known])).mean())
+        ood_cell = 100 * clf.is_unknown(clf.log_likelihoods(ood.features[contact])).mean()
+        print(f'  {qq:8g} ' + ' '.join(f'{c:10.2f}' for c in cells) + f' {ood_cell:12.2f}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

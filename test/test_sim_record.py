@@ -73,3 +73,16 @@ def test_simulate_cli_sqlite3_and_errors(tmp_path, capsys):
                      '--no-progress']) == 2
     err = capsys.readouterr().err
     assert "no task 'nosuch'" in err and not (tmp_path / 'x').exists()
+
+
+def test_plot_run_draws_a_png_of_a_simulated_bag(tmp_path):
+    from cf_sim_bridge.plot_run import label_runs, plot_run, read_run
+    bag = tmp_path / 'run'
+    stats = simulate_to_bag('short', 1, bag)
+    run = read_run(bag)
+    runs = label_runs(run['label_t'], run['labels'], float(run['wrench_t'][-1]))
+    assert [label for label, _, _ in runs] == [label for label, _ in stats.label_runs]
+    assert runs[0][1] == 0.0 and all(a[2] == b[1] for a, b in zip(runs, runs[1:]))
+    png = plot_run(bag, tmp_path / 'fig2.png')
+    assert png.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n' and png.stat().st_size > 20_000
+    assert cli.main(['plot-run', str(tmp_path / 'missing'), '--out', str(tmp_path / 'x.png')]) == 2

@@ -1,0 +1,150 @@
+"""``cf-recognition plot-run BAG --out fig2.png``: one recording drawn like the paper's Figure 2.
+
+Four panels over time: (a) forces (N) and (b) torques (N m) of ``/fri/wrench`` in the tool
+frame, (c) the tool position (cm, relative to the first sample) and (d) its orientation (deg:
+the rotation vector of R_ref^T R, R_ref = the recording's mean orientation, continuous through
+any roll), with the ground-truth CF of ``/sim/contact_formation`` as coloured bands behind.
+The bag is read with rosbags directly.
+"""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from cf_recognition.bagio import LABEL_TOPIC, POSE_TOPIC, TYPESTORE, WRENCH_TOPIC
+from cf_recognition.errors import DatasetError
+
+HELP = "plot a recording's wrench, pose and ground-truth CFs like the paper's Figure 2 (PNG)"
+
+#: band colours of the simulator's CFs; any other label gets a colour from the cycle below
+CF_COLOURS = {
+    'fs': '#ffffff', 'v-f': '#fdd49e', 'e-f': '#fc8d59', 'f-f': '#9ecae1', 'ef-2f': '#c7e9c0',
+    '2f-2f': '#4292c6', '3f-3f': '#31a354', 'other': '#bdbdbd',
+}
+_EXTRA_COLOURS = ('#fbb4ae', '#decbe4', '#fed9a6', '#e5d8bd', '#fddaec', '#b3cde3')
+
+
+def read_run(path: str | Path, wrench_topic: str = WRENCH_TOPIC, pose_topic: str = POSE_TOPIC,
+             label_topic: str = LABEL_TOPIC) -> dict[str, np.ndarray]:
+    """Arrays of one bag: wrench_t (n,) s, wrench (n, 6), pose_t (m,), position (m, 3),
+    quaternion (m, 4) x y z w, label_t (k,), labels (k,) str; times from the first message."""
+    from rosbags.highlevel import AnyReader, AnyReaderError
+    from rosbags.rosbag2 import ReaderError
+    path = Path(path)
+    if not path.exists():
+        raise DatasetError(f'{path} does not exist: give a rosbag2 directory '
+                           '(e.g. one written by `cf-recognition simulate`)')
+    rows: dict[str, list] = {'w': [], 'p': [], 'l': []}
+    try:
+        with AnyReader([path], default_typestore=TYPESTORE) as reader:
+            wanted = [c for c in reader.connections
+                      if c.topic in (wrench_topic, pose_topic, label_topic)]
+            for conn, log_ns, raw in reader.messages(connections=wanted):
+                msg = reader.deserialize(raw, conn.msgtype)
+                if conn.topic == wrench_topic:
+                    f, t = msg.wrench.force, msg.wrench.torque
+                    rows['w'].append((log_ns, f.x, f.y, f.z, t.x, t.y, t.z))
+                elif conn.topic == pose_topic:
+                    p, o = msg.pose.position, msg.pose.orientation
+                    rows['p'].append((log_ns, p.x, p.y, p.z, o.x, o.y, o.z, o.w))
+                else:
+                    rows['l'].append((log_ns, msg.data))
+    except (AnyReaderError, ReaderError, OSError) as err:
+        raise DatasetError(f'cannot read {path} as a rosbag2: {err}') from err
+    if not rows['w'] or not rows['p']:
+        raise DatasetError(f'{path} has no {wrench_topic} or no {pose_topic} messages: '
+                           'nothing to plot')
+    w, p = np.array(rows['w']), np.array(rows['p'])
+    t0 = min(w[0, 0], p[0, 0])
+    return {
+        'wrench_t': (w[:, 0] - t0) * 1e-9, 'wrench': w[:, 1:],
+        'pose_t': (p[:, 0] - t0) * 1e-9, 'position': p[:, 1:4], 'quaternion': p[:, 4:],
+        'label_t': np.array([(t - t0) * 1e-9 for t, _ in rows['l']]),
+        'labels': np.array([lab for _, lab in rows['l']], dtype=str),
+    }
+
+
+def label_runs(times_s: np.ndarray, labels: np.ndarray, end_s: float) -> list[tuple]:
+    """Consecutive runs (label, start_s, end_s) of a zero-order-held label stream."""
+    runs = []
+    for i, label in enumerate(labels):
+        if runs and runs[-1][0] == label:
+            continue
+        if runs:
+            runs[-1][2] = times_s[i]
+        runs.append([label, times_s[i], end_s])
+    return [tuple(r) for r in runs]
+
+
+def relative_orientation_deg(quaternion_xyzw: np.ndarray) -> np.ndarray:
+    """Rotation vectors (n, 3) in degrees of R_ref^T R, R_ref = mean orientation."""
+    from scipy.spatial.transform import Rotation
+    rot = Rotation.from_quat(quaternion_xyzw)
+    return np.degrees((rot.mean().inv() * rot).as_rotvec())
+
+
+def plot_run(path: str | Path, out: str | Path, title: str | None = None) -> Path:
+    """Draw the bag at ``path`` into the PNG ``out``; returns ``out``."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Patch
+
+    run = read_run(path)
+    end_s = float(max(run['wrench_t'][-1], run['pose_t'][-1]))
+    runs = label_runs(run['label_t'], run['labels'], end_s)
+    order = list(dict.fromkeys(label for label, _, _ in runs))
+    extra = iter(_EXTRA_COLOURS * 10)
+    colours = {lab: CF_COLOURS.get(lab) or next(extra) for lab in order}
+
+    fig, axes = plt.subplots(4, 1, figsize=(12, 9.5), sharex=True)
+    position_cm = (run['position'] - run['position'][0]) * 100.0
+    panels = [
+        (run['wrench_t'], run['wrench'][:, :3], '(a) force (N)', ('$F_x$', '$F_y$', '$F_z$')),
+        (run['wrench_t'], run['wrench'][:, 3:], '(b) torque (N m)',
+         ('$T_x$', '$T_y$', '$T_z$')),
+        (run['pose_t'], position_cm, '(c) position - start (cm)', ('$x$', '$y$', '$z$')),
+        (run['pose_t'], relative_orientation_deg(run['quaternion']), '(d) orientation (deg)',
+         ('$r_x$', '$r_y$', '$r_z$')),
+    ]
+    line_colours = ('#d62728', '#2ca02c', '#1f77b4')
+    for ax, (t, values, ylabel, names) in zip(axes, panels):
+        for label, start, stop in runs:
+            ax.axvspan(start, stop, color=colours[label], alpha=0.55, lw=0, zorder=0)
+        for k in range(3):
+            ax.plot(t, values[:, k], lw=0.7, color=line_colours[k], label=names[k], zorder=2)
+        ax.set_ylabel(ylabel)
+        ax.grid(True, lw=0.3, alpha=0.6, zorder=1)
+        ax.legend(loc='upper right', fontsize=8, ncol=3, framealpha=0.8)
+        ax.margins(x=0)
+    axes[-1].set_xlabel('time (s)')
+    # CF names along the top of the first panel, one per held run (>= 1 s)
+    top = axes[0]
+    for label, start, stop in runs:
+        if stop - start >= 1.0:
+            top.text((start + stop) / 2, 1.02, label, transform=top.get_xaxis_transform(),
+                     ha='center', va='bottom', fontsize=8)
+    handles = [Patch(facecolor=colours[lab], edgecolor='0.5', lw=0.5, label=lab)
+               for lab in order]
+    fig.legend(handles=handles, loc='lower center', ncol=len(handles), fontsize=9,
+               title='ground-truth contact formation', title_fontsize=9, frameon=False)
+    fig.suptitle(title or f'{Path(path).name}: wrench and pose with ground-truth CFs')
+    fig.tight_layout(rect=(0, 0.06, 1, 0.97))
+    out = Path(out)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('bag', help='rosbag2 directory (e.g. from `cf-recognition simulate`)')
+    parser.add_argument('--out', default='fig2.png', help='PNG to write (default: fig2.png)')
+    parser.add_argument('--title', default=None, help='figure title (default: the bag name)')
+
+
+def run(args: argparse.Namespace) -> int:
+    out = plot_run(args.bag, args.out, args.title)
+    print(f'wrote {out}')
+    return 0

@@ -1,0 +1,140 @@
+"""The paper's Figure 4 and Figure 5 as PNG files (matplotlib, Agg backend, no display needed).
+
+- Figure 4: per CF, the desired output (1 while the ground truth is that CF, green) and the
+  model's output (1 while the model names that CF, blue) over time.
+- Figure 5: per signal, the histogram of one CF's samples with the fitted mixture's marginal
+  density of that signal (the paper shows CF 2f-2f).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+import matplotlib
+
+matplotlib.use('Agg')
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+#: axis labels of the 12 features, in FEATURE_NAMES order
+SIGNAL_LABELS = {
+    'fx_n': '$f_x$ (N)', 'fy_n': '$f_y$ (N)', 'fz_n': '$f_z$ (N)',
+    'tx_nm': r'$\tau_x$ (N m)', 'ty_nm': r'$\tau_y$ (N m)', 'tz_nm': r'$\tau_z$ (N m)',
+    'x_m': '$x$ (m)', 'y_m': '$y$ (m)', 'z_m': '$z$ (m)',
+    'rx_deg': r'$\Psi_x$ (deg)', 'ry_deg': r'$\Psi_y$ (deg)', 'rz_deg': r'$\Psi_z$ (deg)',
+}
+
+
+def concatenated_time_s(stamps_ns: np.ndarray, source: np.ndarray, gap_s: float = 1.0) -> np.ndarray:
+    """Time axis (n,) in s: each bag from its first sample, bags one after another with a gap."""
+    t = np.zeros(stamps_ns.shape[0])
+    offset = 0.0
+    for s in np.unique(source):
+        mask = source == s
+        local = (stamps_ns[mask] - stamps_ns[mask].min()) / 1e9
+        t[mask] = local + offset
+        offset += local.max() + gap_s
+    return t
+
+
+def figure4_cf_outputs(path: str | Path, time_s: np.ndarray, truth: np.ndarray,
+                       predicted: np.ndarray, labels: Sequence[str], title: str = '') -> Path:
+    """Figure 4: one panel per CF, desired (green) vs model output (blue), 0/1 over time.
+
+    time_s, truth, predicted : (n,). Samples whose truth is none of ``labels`` (e.g. 'other'
+    transitions) have desired 0 everywhere and are shaded grey.
+    """
+    order = np.argsort(time_s, kind='stable')
+    t, truth, predicted = time_s[order], truth[order], predicted[order]
+    known = np.isin(truth, list(labels))
+    n = len(labels)
+    fig, axes = plt.subplots(n, 1, figsize=(10, 1.25 * n + 1.0), sharex=True, squeeze=False)
+    for k, (ax, cf) in enumerate(zip(axes[:, 0], labels)):
+        desired = (truth == cf).astype(float)
+        output = (predicted == cf).astype(float)
+        ax.fill_between(t, 0, 1.1, where=~known, step='post', color='0.88', linewidth=0,
+                        label='not a model CF (e.g. other)' if k == 0 else None)
+        ax.step(t, desired, where='post', color='tab:green', linewidth=2.2, label='desired')
+        ax.step(t, output * 0.92, where='post', color='tab:blue', linewidth=1.0,
+                label='EM-GMM output')
+        in_cf = truth == cf
+        csr = f'{100 * np.mean(predicted[in_cf] == cf):.1f}%' if in_cf.any() else 'n/a'
+        ax.set_ylim(-0.1, 1.15)
+        ax.set_yticks([0, 1])
+        ax.set_ylabel(f'({chr(ord("a") + k)}) {cf}', rotation=0, ha='right', va='center')
+        ax.text(1.0, 0.5, f' CSR {csr}', transform=ax.transAxes, va='center', fontsize=8)
+    axes[0, 0].legend(loc='lower left', bbox_to_anchor=(0.0, 1.02), ncol=3, fontsize=8,
+                      frameon=False)
+    axes[-1, 0].set_xlabel('time (s)')
+    fig.suptitle(title or 'Figure 4: CFs desired (green) and EM-GMM model outputs (blue)',
+                 fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def mixture_marginal_density(classifier, cf_index: int, feature_index: int,
+                             x: np.ndarray) -> np.ndarray:
+    """Density (n,) of the fitted mixture of CF ``cf_index`` marginalised onto one raw feature.
+
+    A joint mixture's marginal of feature j is the mixture of the components' 1-D normals
+    N(mu_kj, Sigma_kjj); for 'per_signal' it is that signal's own 1-D mixture. Mixtures live in
+    standardised units z = (x - mean) / scale, so the raw density is p_z(z) / scale.
+    """
+    mean = classifier.feature_mean_[feature_index]
+    scale = classifier.feature_scale_[feature_index]
+    z = (np.asarray(x, dtype=np.float64) - mean) / scale
+    if classifier.structure == 'joint':
+        mix = classifier.mixtures_[cf_index]
+        mu = mix.means_[:, feature_index]
+        cov = np.asarray(mix.covariances_)
+        var = cov[:, feature_index, feature_index] if cov.ndim == 3 else cov[:, feature_index]
+    else:
+        mix = classifier.mixtures_[cf_index][feature_index]
+        mu = mix.means_[:, 0]
+        var = np.asarray(mix.covariances_).reshape(mix.n_components)
+    w = mix.weights_
+    dens = np.exp(-0.5 * (z[:, None] - mu) ** 2 / var) / np.sqrt(2 * np.pi * var)
+    return (dens * w).sum(axis=1) / scale
+
+
+def figure5_histograms(path: str | Path, features: np.ndarray, classifier, cf: str,
+                       feature_names: Sequence[str], bins: int = 40,
+                       data_description: str = '') -> Path:
+    """Figure 5: per signal, a density histogram of one CF's samples and the mixture's marginal.
+
+    features : (n, 12) raw features of the CF's samples; classifier : fitted CFClassifier.
+    """
+    cf_index = list(classifier.labels_).index(cf)
+    d = len(feature_names)
+    cols = 3
+    rows = int(np.ceil(d / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(11, 2.3 * rows + 0.8), squeeze=False)
+    for j, name in enumerate(feature_names):
+        ax = axes[j // cols, j % cols]
+        values = features[:, j]
+        lo, hi = np.min(values), np.max(values)
+        if not hi > lo:
+            lo, hi = lo - 0.5, hi + 0.5
+        pad = 0.1 * (hi - lo)
+        ax.hist(values, bins=bins, range=(lo, hi), density=True, color='0.7',
+                edgecolor='0.5', linewidth=0.3, label='samples')
+        x = np.linspace(lo - pad, hi + pad, 400)
+        ax.plot(x, mixture_marginal_density(classifier, cf_index, j, x), color='tab:red',
+                linewidth=1.4, label='fitted mixture (marginal)')
+        ax.set_xlabel(f'({chr(ord("a") + j)}) {SIGNAL_LABELS.get(name, name)}', fontsize=9)
+        ax.tick_params(labelsize=7)
+        ax.ticklabel_format(axis='x', style='sci', scilimits=(-3, 4), useOffset=False)
+    for j in range(d, rows * cols):
+        axes[j // cols, j % cols].axis('off')
+    axes[0, 0].legend(fontsize=7, frameon=False)
+    fig.suptitle(f'Figure 5: histograms of the {cf} CF{data_description} '
+                 f'with the fitted mixture\'s marginal density ({features.shape[0]} samples)',
+                 fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

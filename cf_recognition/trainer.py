@@ -1,0 +1,260 @@
+"""``cf-recognition train BAG... --out MODEL``: fit the EM-GMM CF classifier from recordings.
+
+Reads the bags (``dataset.load_dataset``: wrench/pose paired by stamp, labels from the label
+topic or a segmentation file, invalid/unpaired/unlabelled/``other`` samples dropped and
+counted), builds the 12 features with a ``FeatureExtractor`` whose reference orientation is
+the training data's mean orientation, fits one mixture per CF and writes the model with
+``model_io.save_model`` (temporary file + rename: a failed run leaves no half-written model
+and never replaces a good one). Prints a per-CF report and the time spent reading and fitting.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+import warnings
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Sequence, TextIO
+
+import numpy as np
+
+from cf_recognition.errors import CFRecognitionError, DatasetError, TrainingError
+
+HELP = 'train the EM-GMM CF classifier from rosbag2 recordings (labels: topic or segmentation file)'
+
+#: suffixes that make a --labels value a segmentation file rather than a topic name
+SEGMENTATION_SUFFIXES = ('.csv', '.txt', '.yaml', '.yml')
+
+#: default quantile of a CF's own training log-likelihoods below which a sample is unknown
+DEFAULT_REJECTION_QUANTILE = 0.001
+
+
+def _components(value: str):
+    if value == 'auto':
+        return 'auto'
+    try:
+        n = int(value)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1 or 'auto', got {value!r}") \
+            from err
+    if n < 1:
+        raise argparse.ArgumentTypeError(f'expected an integer >= 1, got {n}')
+    return n
+
+
+def _rejection_quantile(value: str):
+    if value.lower() in ('none', 'off', '0'):
+        return None
+    try:
+        q = float(value)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"expected a quantile in (0, 0.5) or 'none', got "
+                                         f'{value!r}') from err
+    if not 0.0 < q < 0.5:
+        raise argparse.ArgumentTypeError(f'expected a quantile in (0, 0.5), got {q}')
+    return q
+
+
+def add_label_arguments(parser: argparse.ArgumentParser) -> None:
+    """The reading options shared by train and evaluate."""
+    parser.add_argument('--labels', action='append', metavar='TOPIC|FILE',
+                        help='label topic (std_msgs/String; default: /sim/contact_formation or '
+                             'the only String topic) or a segmentation file per bag (CSV or YAML '
+                             'rows "start, end, cf", seconds from the bag start; repeat the '
+                             'option for several bags, in their order)')
+    parser.add_argument('--wrench-topic', metavar='TOPIC',
+                        help='WrenchStamped topic (default: /fri/wrench or the only one)')
+    parser.add_argument('--pose-topic', metavar='TOPIC',
+                        help='PoseStamped topic (default: /fri/pose or the only one)')
+    parser.add_argument('--pair-tolerance-s', type=float, default=0.001, metavar='S',
+                        help='largest wrench/pose stamp difference that still pairs '
+                             '(default 0.001; 0: exact)')
+    parser.add_argument('--vocabulary', metavar='CF,CF,...',
+                        help='known CF names: a segmentation file naming another is an error')
+
+
+def vocabulary_of(args: argparse.Namespace) -> list[str] | None:
+    """``--vocabulary`` as a list (None when not given)."""
+    if not getattr(args, 'vocabulary', None):
+        return None
+    return [v.strip() for v in args.vocabulary.split(',') if v.strip()]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('bags', nargs='+', metavar='BAG', help='rosbag2 recordings (mcap/sqlite3)')
+    parser.add_argument('--out', required=True, type=Path, metavar='MODEL',
+                        help='model file to write (.npz)')
+    parser.add_argument('--components', type=_components, default=3, metavar='N|auto',
+                        help="Gaussian components per mixture (default 3, as the paper), or "
+                             "'auto' (per CF by BIC)")
+    parser.add_argument('--structure', choices=('joint', 'per_signal'), default='joint',
+                        help="one 12-D mixture per CF, or one 1-D mixture per signal per CF "
+                             "(the paper's wording) (default joint)")
+    parser.add_argument('--covariance', choices=('full', 'diag'), default='full',
+                        help='covariance type of the joint mixtures (default full)')
+    parser.add_argument('--priors', choices=('uniform', 'empirical'), default='uniform',
+                        help='CF priors (default uniform)')
+    parser.add_argument('--reg-covar', type=float, default=1e-6, metavar='V',
+                        help='variance added to every covariance diagonal, in standardised '
+                             'units (default 1e-6)')
+    parser.add_argument('--rejection-quantile', type=_rejection_quantile,
+                        default=DEFAULT_REJECTION_QUANTILE, metavar='Q|none',
+                        help='per-CF log-likelihood quantile stored for --reject-unknown in '
+                             f'evaluate and the node (default {DEFAULT_REJECTION_QUANTILE})')
+    parser.add_argument('--seed', type=int, default=0, help='random seed of EM (default 0)')
+    add_label_arguments(parser)
+
+
+def resolve_labels(values: Sequence[str] | None, n_bags: int) -> dict:
+    """``--labels`` values -> load_dataset keywords (label_topic or segmentation)."""
+    if not values:
+        return {}
+    files = [v for v in values if Path(v).is_file() or Path(v).suffix.lower() in
+             SEGMENTATION_SUFFIXES]
+    if not files:
+        if len(values) > 1:
+            raise DatasetError(f'--labels given {len(values)} topics ({", ".join(values)}): one '
+                               'label topic is read from every bag')
+        return {'label_topic': values[0]}
+    if len(files) != len(values):
+        raise DatasetError(f'--labels mixes files and topics ({", ".join(values)}): give one '
+                           'label topic, or one segmentation file per bag')
+    missing = [f for f in files if not Path(f).is_file()]
+    if missing:
+        raise DatasetError(f'segmentation file {missing[0]} does not exist')
+    if len(files) != n_bags:
+        raise DatasetError(f'{len(files)} segmentation file(s) for {n_bags} bag(s): give one '
+                           '--labels FILE per bag, in the order of the bags')
+    return {'segmentation': files}
+
+
+def estimate_sample_rate_hz(stamps_ns: np.ndarray, source: np.ndarray) -> float | None:
+    """Median sample rate over all bags from consecutive stamps (None if it cannot tell)."""
+    steps = []
+    for s in np.unique(source):
+        t = np.sort(stamps_ns[source == s])
+        d = np.diff(t)
+        steps.append(d[d > 0])
+    steps = np.concatenate(steps) if steps else np.zeros(0)
+    if steps.size == 0:
+        return None
+    return float(1e9 / np.median(steps))
+
+
+def _dwell_time_s(dataset, sample_rate_hz: float | None) -> float | None:
+    """Mean time a CF lasts in the training data (for the smoothing filter's default)."""
+    if sample_rate_hz is None:
+        return None
+    from cf_recognition.smoothing import mean_dwell_time_s
+    return float(mean_dwell_time_s(dataset.labels, sample_rate_hz, source=dataset.source,
+                                   ignore=('other',)))
+
+
+def train_model(dataset, n_components=3, structure: str = 'joint', covariance_type: str = 'full',
+                priors: str = 'uniform', reg_covar: float = 1e-6, random_state: int = 0,
+                rejection_quantile: float | None = DEFAULT_REJECTION_QUANTILE,
+                metadata: dict | None = None):
+    """Fit a CFModel on a Dataset (features from an extractor fitted to its orientations).
+
+    Returns (model, timing) where timing holds ``features_s`` and ``fit_s``. Raises
+    TrainingError (too few samples for the components, a single CF, ...).
+    """
+    from cf_recognition.classifier import CFClassifier
+    from cf_recognition.features import FeatureExtractor
+    from cf_recognition.model_io import CFModel
+
+    t0 = time.perf_counter()
+    extractor = FeatureExtractor.fitted(dataset.quaternion)
+    X = extractor.transform(dataset.wrench, dataset.position, dataset.quaternion)
+    t1 = time.perf_counter()
+    classifier = CFClassifier(n_components=n_components, structure=structure,
+                              covariance_type=covariance_type, priors=priors,
+                              reg_covar=reg_covar, random_state=random_state,
+                              rejection_quantile=rejection_quantile)
+    try:
+        classifier.fit(X, dataset.labels)
+    except TrainingError as err:
+        hint = ' (--components sets n_components)' if 'n_components' in str(err) else ''
+        raise TrainingError(f'{err}{hint}') from err
+    t2 = time.perf_counter()
+    return (CFModel(classifier=classifier, extractor=extractor, metadata=dict(metadata or {})),
+            {'features_s': t1 - t0, 'fit_s': t2 - t1})
+
+
+def format_fit_report(fit_report: list[dict]) -> str:
+    """The per-CF training table."""
+    lines = [f'{"CF":<10} {"samples":>8} {"components":>10} {"converged":>9} '
+             f'{"iterations":>10} {"mean log-lik":>12} {"fit s":>7}']
+    for r in fit_report:
+        comps = r['n_components']
+        comps = str(comps) if isinstance(comps, int) else '/'.join(map(str, comps))
+        if len(comps) > 10:
+            comps = f'{min(r["n_components"])}..{max(r["n_components"])}'
+        lines.append(f'{r["label"]:<10} {r["n_samples"]:>8d} {comps:>10} '
+                     f'{"yes" if r["converged"] else "NO":>9} {r["n_iter"]:>10d} '
+                     f'{r["mean_log_likelihood"]:>12.3f} {r["fit_s"]:>7.3f}')
+    return '\n'.join(lines)
+
+
+def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
+    from cf_recognition.dataset import StderrProgress, load_dataset, summarise_report
+    from cf_recognition.model_io import save_model
+
+    out = out if out is not None else sys.stdout
+    model_path = Path(args.out)
+    if model_path.is_dir():
+        raise CFRecognitionError(f'--out {model_path} is a directory: name a model file')
+    label_kwargs = resolve_labels(args.labels, len(args.bags))
+    vocabulary = vocabulary_of(args)
+
+    t0 = time.perf_counter()
+    dataset = load_dataset(args.bags, wrench_topic=args.wrench_topic, pose_topic=args.pose_topic,
+                           pair_tolerance_s=args.pair_tolerance_s, progress=StderrProgress(),
+                           vocabulary=vocabulary, **label_kwargs)
+    read_s = time.perf_counter() - t0
+    report = dataset.report
+    print(f'read {len(args.bags)} bag(s) in {read_s:.2f} s: {summarise_report(report)}', file=out)
+    if report['invalid'] or report['unpaired']:
+        print(f'skipped {report["invalid"]} invalid and {report["unpaired"]} unpaired '
+              'messages (see the counts above)', file=sys.stderr)
+
+    sample_rate_hz = estimate_sample_rate_hz(dataset.stamps_ns, dataset.source)
+    settings = {'n_components': args.components, 'structure': args.structure,
+                'covariance_type': args.covariance, 'priors': args.priors,
+                'reg_covar': args.reg_covar, 'random_state': args.seed,
+                'rejection_quantile': args.rejection_quantile,
+                'pair_tolerance_s': args.pair_tolerance_s,
+                'labels': args.labels or 'label topic (default)',
+                'wrench_topic': args.wrench_topic, 'pose_topic': args.pose_topic}
+    metadata = {
+        'created_utc': datetime.now(timezone.utc).isoformat(timespec='seconds'),
+        'trainer': 'cf-recognition train',
+        'sources': [str(Path(b).resolve()) for b in args.bags],
+        'settings': settings,
+        'dataset': report,
+        'sample_rate_hz': sample_rate_hz,
+        'dwell_time_s': _dwell_time_s(dataset, sample_rate_hz),
+    }
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter('always')
+        model, timing = train_model(dataset, n_components=args.components,
+                                    structure=args.structure, covariance_type=args.covariance,
+                                    priors=args.priors, reg_covar=args.reg_covar,
+                                    random_state=args.seed,
+                                    rejection_quantile=args.rejection_quantile,
+                                    metadata=metadata)
+    for w in caught:
+        print(f'warning: {w.message}', file=sys.stderr)
+    fit_s = timing['features_s'] + timing['fit_s']
+    model.metadata['timing_s'] = {'read_s': read_s, **timing, 'total_s': read_s + fit_s}
+    replaced = model_path.exists()
+    save_model(model, model_path)
+
+    print(format_fit_report(model.classifier.fit_report_), file=out)
+    print(f'training time: read {read_s:.3f} s + fit {fit_s:.3f} s (features '
+          f'{timing["features_s"]:.3f} s) = {read_s + fit_s:.3f} s for {len(dataset)} samples',
+          file=out)
+    print(f'model {model.model_id} written to {model_path}'
+          f'{" (replaced the previous file)" if replaced else ""}', file=out)
+    return 0

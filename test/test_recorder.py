@@ -1,0 +1,154 @@
+"""The recorder node as a separate process over real DDS: publish, signal, read the bag back."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rosbags.highlevel import AnyReader
+
+from cf_recognition.bagio import TYPESTORE
+from cf_recognition.dataset import load_dataset
+
+rclpy = pytest.importorskip('rclpy')
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: E402
+from geometry_msgs.msg import PoseStamped, WrenchStamped  # noqa: E402
+from std_msgs.msg import String  # noqa: E402
+
+N_TICKS = 120          # 1.2 s of a 100 Hz stream
+RECOGNIZER_EVERY = 4   # the recognizer outputs on every 4th tick
+LABELS = ('fs', 'v-f', 'e-f')
+
+
+def _start_recorder(out: Path, storage: str, log: Path) -> subprocess.Popen:
+    cmd = [sys.executable, '-m', 'cf_recognition.recorder_node', '--ros-args',
+           '-p', f'output_path:={out}', '-p', f'storage:={storage}']
+    return subprocess.Popen(cmd, stdout=log.open('w'), stderr=subprocess.STDOUT,
+                            env=os.environ.copy())
+
+
+def _wait_for(condition, timeout_s: float, what: str, proc: subprocess.Popen, log: Path):
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if proc.poll() is not None:
+            pytest.fail(f'recorder exited ({proc.returncode}) while waiting for {what}:\n'
+                        f'{log.read_text()}')
+        if time.monotonic() > deadline:
+            proc.kill()
+            pytest.fail(f'timed out waiting for {what}:\n{log.read_text()}')
+        time.sleep(0.02)
+
+
+def _label_of_tick(k: int) -> str:
+    return LABELS[(k * len(LABELS)) // N_TICKS]
+
+
+@pytest.mark.parametrize('storage, signum', [
+    pytest.param('mcap', signal.SIGINT, id='mcap-SIGINT'),
+    pytest.param('sqlite3', signal.SIGTERM, id='sqlite3-SIGTERM')])
+def test_recorder_keeps_everything_published_before_the_signal(
+        tmp_path: Path, rclpy_context, storage: str, signum: int):
+    out, log = tmp_path / 'recording', tmp_path / 'recorder.log'
+    proc = _start_recorder(out, storage, log)
+    node = rclpy.create_node('test_publisher', context=rclpy_context)
+    try:
+        wrench_pub = node.create_publisher(WrenchStamped, 'fri/wrench', 10)
+        pose_pub = node.create_publisher(PoseStamped, 'fri/pose', 10)
+        label_pub = node.create_publisher(String, 'sim/contact_formation', 10)
+        cf_pub = node.create_publisher(String, 'recognizer/contact_formation', 10)
+        post_pub = node.create_publisher(DiagnosticArray, 'recognizer/posterior', 10)
+        pubs = [wrench_pub, pose_pub, label_pub, cf_pub, post_pub]
+        _wait_for(lambda: all(p.get_subscription_count() >= 1 for p in pubs), 20.0,
+                  'the recorder to subscribe every topic', proc, log)
+        published_stamps = []
+        for k in range(N_TICKS):
+            stamp = node.get_clock().now().to_msg()
+            label = _label_of_tick(k)
+            label_pub.publish(String(data=label))
+            w = WrenchStamped()
+            w.header.stamp, w.header.frame_id = stamp, 'tool'
+            w.wrench.force.x, w.wrench.force.z, w.wrench.torque.y = float(k), -5.0, 0.25 * k
+            wrench_pub.publish(w)
+            p = PoseStamped()
+            p.header.stamp, p.header.frame_id = stamp, 'base'
+            p.pose.position.x, p.pose.position.y = 0.5 + 1e-4 * k, 0.1
+            p.pose.orientation.w = 1.0
+            pose_pub.publish(p)
+            if k % RECOGNIZER_EVERY == 0:
+                cf_pub.publish(String(data=label))
+                status = DiagnosticStatus(name='posterior', values=[
+                    KeyValue(key=cf, value='%.6g' % (1.0 if cf == label else 0.0))
+                    for cf in LABELS])
+                post_pub.publish(DiagnosticArray(header=w.header, status=[status]))
+            published_stamps.append(stamp.sec * 1_000_000_000 + stamp.nanosec)
+            time.sleep(0.01)
+        time.sleep(0.5)  # let the last messages arrive before the signal
+        proc.send_signal(signum)
+        try:
+            returncode = proc.wait(timeout=20.0)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            pytest.fail(f'recorder did not exit after the signal:\n{log.read_text()}')
+    finally:
+        node.destroy_node()
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert returncode == 0, log.read_text()
+    assert out.is_dir() and not (tmp_path / 'recording.partial').exists(), log.read_text()
+
+    n_recognizer = len(range(0, N_TICKS, RECOGNIZER_EVERY))
+    expected = {'/fri/wrench': N_TICKS, '/fri/pose': N_TICKS, '/sim/contact_formation': N_TICKS,
+                '/recognizer/contact_formation': n_recognizer, '/recognizer/posterior': n_recognizer}
+    with AnyReader([out], default_typestore=TYPESTORE) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+        assert set(counts) == set(expected), counts
+        for topic, n in expected.items():
+            assert 0.9 * n <= counts[topic] <= n, (topic, counts[topic], n)
+        forces, stamps, log_minus_stamp_ns, posteriors = [], [], [], []
+        for conn, log_ns, raw in reader.messages():
+            msg = reader.deserialize(raw, conn.msgtype)
+            if conn.topic == '/fri/wrench':
+                forces.append(msg.wrench.force.x)
+                stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+                stamps.append(stamp_ns)
+                log_minus_stamp_ns.append(log_ns - stamp_ns)
+            elif conn.topic == '/recognizer/posterior':
+                posteriors.append({kv.key: float(kv.value) for kv in msg.status[0].values})
+    # What arrived is exactly what was sent (values and stamps), and log time = receive time.
+    ticks = np.array(forces).astype(int)
+    assert np.array_equal(np.array(forces), ticks.astype(float))
+    assert len(set(ticks)) == len(ticks)
+    assert np.array_equal(np.array(stamps), np.array(published_stamps)[ticks])
+    assert all(0 <= d < 2_000_000_000 for d in log_minus_stamp_ns)
+    assert all(set(p) == set(LABELS) and sum(p.values()) == 1.0 for p in posteriors)
+
+    # The trainer's reader pairs the recording and labels it by zero-order hold.
+    data = load_dataset(out)
+    assert data.report['unpaired'] <= 0.2 * N_TICKS
+    assert len(data) >= 0.8 * N_TICKS
+    tick_of_sample = np.rint(data.wrench[:, 0]).astype(int)
+    truth = np.array([_label_of_tick(k) for k in tick_of_sample])
+    # Labels and wrenches travel on different topics: a label may arrive just after its tick's
+    # wrench, so only the two boundaries may be off, by a few samples.
+    assert np.count_nonzero(data.labels != truth) <= 6
+
+
+def test_recorder_refuses_an_existing_output_and_a_bad_storage(tmp_path: Path, ros_domain_id):
+    out = tmp_path / 'exists'
+    out.mkdir()
+    for extra, message in [([f'output_path:={out}'], 'exists'),
+                           ([f'output_path:={tmp_path / "new"}', 'storage:=zip'], 'storage')]:
+        cmd = [sys.executable, '-m', 'cf_recognition.recorder_node', '--ros-args']
+        for param in extra:
+            cmd += ['-p', param]
+        result = subprocess.run(cmd, capture_output=True, text=True, timeout=30)
+        assert result.returncode == 1, result.stderr
+        assert message in result.stderr
+    assert not (tmp_path / 'new').exists() and not (tmp_path / 'new.partial').exists()
+    assert list(out.iterdir()) == []

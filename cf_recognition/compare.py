@@ -7,8 +7,9 @@ optionally, on ``--test-b`` (task B, with models trained on task A only: the pap
 sequence-independence test, Figures 6-7).
 
 * CSR (classification success rate) = share of test samples whose predicted CF equals the
-  ground truth; samples labelled ``other`` are dropped by the reader as in training, and a test
-  CF the training data never saw counts as an error (and is named in the output).
+  ground truth, over the samples of CFs the methods were trained on (as ``cf-recognition
+  evaluate`` counts it); ``other`` samples are dropped by the reader as in training, and test
+  samples of a CF the training data lacks are left out and named in the output.
 * Training time = wall time of ``fit(X, labels)`` on the extracted features (reading and
   feature extraction excluded, the same for every method), BLAS limited to one thread.
 
@@ -20,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 import time
 from dataclasses import asdict, dataclass
@@ -81,11 +81,17 @@ def method_factories(n_components: int | str = 3, reg_covar: float | None = None
     }
 
 
-def classification_success_rate(predicted: np.ndarray, truth: np.ndarray) -> float:
-    """Share of samples with ``predicted == truth`` (both (n,) str); NaN for no samples."""
-    if len(truth) == 0:
-        return math.nan
-    return float(np.mean(np.asarray(predicted) == np.asarray(truth)))
+def classification_success_rate(predicted: np.ndarray, truth: np.ndarray,
+                                 labels: Sequence[str]) -> float | None:
+    """Share of ``predicted == truth`` (both (n,) str) over samples whose truth is in ``labels``.
+
+    None when no sample is of a CF in ``labels``.
+    """
+    truth = np.asarray(truth)
+    scored = np.isin(truth, list(labels))
+    if not np.any(scored):
+        return None
+    return float(np.mean(np.asarray(predicted)[scored] == truth[scored]))
 
 
 def compare_methods(X: np.ndarray, labels: np.ndarray, tests: dict[str, tuple[np.ndarray,
@@ -110,8 +116,8 @@ def compare_methods(X: np.ndarray, labels: np.ndarray, tests: dict[str, tuple[np
                 clf.fit(X, labels)
                 row.train_s = time.perf_counter() - start
                 for field, (X_test, labels_test) in tests.items():
-                    setattr(row, field,
-                            classification_success_rate(clf.predict(X_test), labels_test))
+                    setattr(row, field, classification_success_rate(
+                        clf.predict(X_test), labels_test, clf.labels_))
             except METHOD_ERRORS as err:
                 row.error = f'{type(err).__name__}: {err}'
             results.append(row)
@@ -119,7 +125,7 @@ def compare_methods(X: np.ndarray, labels: np.ndarray, tests: dict[str, tuple[np
 
 
 def _fmt(value: float | None, spec: str, scale: float = 1.0) -> str:
-    if value is None or (isinstance(value, float) and math.isnan(value)):
+    if value is None:
         return '-'
     return format(value * scale, spec)
 
@@ -219,7 +225,7 @@ def run(args: argparse.Namespace) -> int:
         unknown = _unknown_labels(labels, train_labels)
         if unknown:
             print(f'note: {"test-b" if name == "csr_b" else "test"} holds CFs the training data '
-                  f'lacks, counted as errors: {unknown}')
+                  f'lacks, left out of its CSR: {unknown}')
     print()
     print(format_tables(results, bool(args.test_b)))
     return 0

@@ -18,6 +18,7 @@ _CF_MEANS = {
     'v-f': ([0.0, 0.0, -4.0], [0.00, 0.00, 0.02], [0.10, 0.05, 0.00]),
     'f-f': ([0.0, 0.0, -12.0], [0.01, 0.01, 0.00], [0.00, 0.00, 0.00]),
     '2f-2f': ([-8.0, 0.0, -12.0], [0.03, 0.01, 0.00], [0.00, 0.00, 0.02]),
+    'e-f': ([0.0, 3.0, -8.0], [0.00, 0.00, 0.01], [0.15, 0.00, 0.00]),   # never in training
 }
 
 
@@ -109,6 +110,17 @@ def test_compare_on_a_missing_bag_is_a_one_line_error(bags, tmp_path, capsys):
     err = capsys.readouterr().err
     assert code == 2
     assert err.startswith('cf-recognition compare: error:') and err.count('\n') == 1
+
+
+def test_test_cfs_unknown_to_training_are_left_out_of_csr_and_named(bags, capsys):
+    unseen = _write_run(bags['train'].parent / 'unseen_cf', ['fs', 'e-f', 'f-f'], 60, seed=4)
+    code = cli.main(['compare', '--train', str(bags['train']), '--test', str(bags['test']),
+                     '--test-b', str(unseen), '--components', '2'])
+    assert code == 0
+    out = capsys.readouterr().out
+    assert "note: test-b holds CFs the training data lacks, left out of its CSR: {'e-f': 60}" in out
+    em = next(line for line in out.splitlines() if line.startswith('EM-GMM '))
+    assert float(em.split()[3]) >= 95.0    # CSR over the 120 fs and f-f samples only
 
 
 def test_reg_covar_is_the_same_variance_floor_for_every_density_method():

@@ -141,22 +141,32 @@ def score(predicted: np.ndarray, truth: np.ndarray, stamps_ns: np.ndarray) -> Sc
 
 @dataclass
 class Recording:
-    """One loaded run: raw features, ground truth and stamps."""
+    """One loaded run (or several concatenated): raw features, ground truth and stamps."""
     name: str
     features: np.ndarray     # (n, 12)
     truth: np.ndarray        # (n,) str
     stamps_ns: np.ndarray    # (n,) int64
+    source: np.ndarray       # (n,) int: which run a sample comes from
 
 
-def load_recordings(bags: dict[str, Path], extractor_from: str):
-    """Every bag as a Recording, features relative to the training run's mean orientation."""
+def load_recordings(bags: dict[str, Path], train_names: list[str]):
+    """(training Recording of ``train_names`` concatenated, {name: Recording} of the others).
+
+    Features are relative to the mean orientation of the training runs (as the trainer does).
+    """
     from cf_recognition.dataset import load_dataset
     from cf_recognition.features import FeatureExtractor
-    datasets = {name: load_dataset([bag], keep_other=True) for name, bag in bags.items()}
-    extractor = FeatureExtractor.fitted(datasets[extractor_from].quaternion)
-    return {name: Recording(name, extractor.transform(d.wrench, d.position, d.quaternion),
-                            np.asarray(d.labels).astype(str), np.asarray(d.stamps_ns))
-            for name, d in datasets.items()}
+    train = load_dataset([bags[name] for name in train_names], keep_other=True)
+    others = {name: load_dataset([bag], keep_other=True)
+              for name, bag in bags.items() if name not in train_names}
+    extractor = FeatureExtractor.fitted(train.quaternion)
+
+    def recording(name, d):
+        return Recording(name, extractor.transform(d.wrench, d.position, d.quaternion),
+                         np.asarray(d.labels).astype(str), np.asarray(d.stamps_ns),
+                         np.asarray(d.source))
+    return (recording(' + '.join(train_names), train),
+            {name: recording(name, d) for name, d in others.items()})
 
 
 def training_rows(rec: Recording) -> np.ndarray:
@@ -288,6 +298,9 @@ def main(argv: list[str] | None = None) -> int:
                         default=CFClassifier().reg_covar,
                         help='variance floor of every mixture, standardised units (default: '
                              "CFClassifier's default)")
+    parser.add_argument('--train-seeds', type=int, nargs='+', default=[1], metavar='SEED',
+                        help='task A seeds of the training runs (default: 1, as the paper: one '
+                             'run); the test runs are A seed 2, B seed 3, the OOD run seed 4')
     parser.add_argument('--ood-task', default='ood_heavy',
                         help='task of the out-of-distribution run (default ood_heavy: task B '
                              'pressed about 5x harder)')
@@ -295,21 +308,25 @@ def main(argv: list[str] | None = None) -> int:
 
     out = args.out or Path(tempfile.mkdtemp(prefix='cf_study_'))
     out.mkdir(parents=True, exist_ok=True)
-    runs = [Run('A seed 1', 'A', 1, 'train'), Run('A seed 2', 'A', 2, 'test'),
-            Run('B seed 3', 'B', 3, 'test'), Run('OOD seed 4', args.ood_task, 4, 'ood')]
+    if {2, 3, 4} & set(args.train_seeds):
+        parser.error('--train-seeds must not include 2, 3 or 4 (the test and OOD runs)')
+    train_seeds = list(dict.fromkeys(args.train_seeds))
+    runs = [Run(f'A seed {seed}', 'A', seed, 'train') for seed in train_seeds] + [
+        Run('A seed 2', 'A', 2, 'test'), Run('B seed 3', 'B', 3, 'test'),
+        Run('OOD seed 4', args.ood_task, 4, 'ood')]
     print(f'bags in {out}', file=sys.stderr)
     bags = simulate_runs([Run(r.name.replace(' ', '_'), r.task, r.seed, r.role) for r in runs],
                          out, args.reuse)
     bags = {r.name: bags[r.name.replace(' ', '_')] for r in runs}
-    recs = load_recordings(bags, extractor_from='A seed 1')
-    train = recs['A seed 1']
+    train, recs = load_recordings(bags, [r.name for r in runs if r.role == 'train'])
     tests = [recs['A seed 2'], recs['B seed 3']]
     ood = recs['OOD seed 4']
     rows = training_rows(train)
     base = dict(reg_covar=args.reg_covar, random_state=0)
 
     # Dwell time from the training labels only: mean run length of the labelled CFs.
-    dwell_time_s = mean_dwell_time_s(train.truth, SAMPLE_RATE_HZ, ignore=(OTHER,))
+    dwell_time_s = mean_dwell_time_s(train.truth, SAMPLE_RATE_HZ, source=train.source,
+                                     ignore=(OTHER,))
     with threadpool_limits(limits=1):
         t0 = time.perf_counter()
         plain = CFClassifier(n_components=args.components, **base).fit(
@@ -360,13 +377,16 @@ def main(argv: list[str] | None = None) -> int:
         rejecting = CFClassifier(n_components=args.components, rejection_quantile=q,
                                  **base).fit(train.features[rows], train.truth[rows])
     print(f'  {"run / segment":<38} {"samples":>8} {"unknown %":>10} {"target":>8} {"met":>4}')
-    normal_ok = []
+    by_cf = []
     for rec in tests:
         known = rec.truth != OTHER
         u = rejecting.is_unknown(rejecting.log_likelihoods(rec.features[known]))
-        normal_ok.append(u.mean() <= TARGET_UNKNOWN_NORMAL)
         print(f'  {rec.name + " (normal run)":<38} {known.sum():8d} {100 * u.mean():10.2f} '
-              f'{"<= 1":>8} {_yes(normal_ok[-1]):>4}')
+              f'{"<= 1":>8} {_yes(u.mean() <= TARGET_UNKNOWN_NORMAL):>4}')
+        truth = rec.truth[known]
+        by_cf.append(f'  {rec.name}: ' + ', '.join(
+            f'{cf} {100 * u[truth == cf].mean():.1f}' for cf in rejecting.labels_
+            if np.any(truth == cf)))
     ood_u = rejecting.is_unknown(rejecting.log_likelihoods(ood.features))
     contact = (ood.truth != 'fs') & (ood.truth != OTHER)
     print(f'  {ood.name + " in contact (the OOD part)":<38} {contact.sum():8d} '
@@ -375,6 +395,9 @@ def main(argv: list[str] | None = None) -> int:
     free = ood.truth == 'fs'
     print(f'  {ood.name + " free space (not OOD)":<38} {free.sum():8d} '
           f'{100 * ood_u[free].mean():10.2f} {"-":>8} {"":>4}')
+    print('  unknown % by ground-truth CF on the normal runs:')
+    for line in by_cf:
+        print(line)
     print('  for reference, not used for any choice: unknown % over the whole q grid')
     print(f'  {"q":>8} ' + ' '.join(f'{r.name:>10}' for r in tests) + f' {"OOD contact":>12}')
     for qq in grid:

@@ -45,6 +45,10 @@ __all__ = ['SmoothingError', 'StickyHMM', 'switch_probability_from_dwell_time',
            'mean_dwell_time_s', 'count_switches']
 
 
+#: log-likelihoods within +-this cannot overflow the normalisation (the fast, usual case)
+_SAFE_MAGNITUDE = 1e300
+
+
 class SmoothingError(CFRecognitionError, ValueError):
     """Settings or scores the smoothing filter cannot work with (shapes, NaN, bad eps)."""
 
@@ -212,7 +216,9 @@ class StickyHMM:
             raise SmoothingError(
                 f'log_likelihood has shape {ll.shape}; expected ({self.n_states},), one value '
                 "per CF in the classifier's labels_ order")
-        _check_values(ll, 'log_likelihood')
+        highest = ll.max()  # NaN propagates: one reduction checks for NaN and +inf
+        if not highest < math.inf:
+            _check_values(ll, 'log_likelihood')
         if self.log_posterior is None:
             prediction = self._log_initial
         else:
@@ -226,8 +232,11 @@ class StickyHMM:
                 a = self._stay_coefficient ** (elapsed * self.sample_rate_hz)
                 log_a, log_b = _log_coefficients(a, self.n_states)
             prediction = np.logaddexp(log_a + self.log_posterior, log_b)
-        with np.errstate(over='ignore'):  # a finite gap > 1.8e308 is a zero probability
+        if highest < _SAFE_MAGNITUDE and ll.min() > -_SAFE_MAGNITUDE:  # nothing can overflow
             self.log_posterior = _correct(prediction, ll)
+        else:  # -inf, or a finite gap > 1.8e308 (a zero probability): silence the overflow
+            with np.errstate(over='ignore'):
+                self.log_posterior = _correct(prediction, ll)
         return self.log_posterior.copy()
 
     def filter(self, log_likelihoods: np.ndarray) -> np.ndarray:

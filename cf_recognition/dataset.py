@@ -344,38 +344,86 @@ def _read_bag(path: Path, wrench_topic: str | None, pose_topic: str | None,
             names = {w_name, p_name} | ({l_name} if l_name else set())
             connections = [c for c in reader.connections if c.topic in names]
             total = sum(c.msgcount for c in connections)
-            wrench_rows, pose_rows, labels = [], [], []
+            raws: dict[str, tuple[list, list]] = {w_name: ([], []), p_name: ([], [])}
+            labels = []
             step = max(1, total // 50)
             for done, (conn, log_ns, raw) in enumerate(reader.messages(connections=connections)):
-                msg = reader.deserialize(raw, conn.msgtype)
-                if conn.topic == w_name:
-                    f, t = msg.wrench.force, msg.wrench.torque
-                    wrench_rows.append((_stamp_ns(msg.header), log_ns, f.x, f.y, f.z, t.x, t.y, t.z))
-                elif conn.topic == p_name:
-                    p, q = msg.pose.position, msg.pose.orientation
-                    pose_rows.append((_stamp_ns(msg.header), log_ns, p.x, p.y, p.z,
-                                      q.x, q.y, q.z, q.w))
+                if conn.topic == l_name:
+                    labels.append((log_ns, reader.deserialize(raw, conn.msgtype).data))
                 else:
-                    labels.append((log_ns, msg.data))
+                    raws[conn.topic][0].append(log_ns)
+                    raws[conn.topic][1].append(raw)
                 if progress is not None and done % step == 0:
                     progress(done, total, str(path))
             if progress is not None:
                 progress(total, total, str(path))
             start_ns, end_ns = int(reader.start_time), int(reader.end_time)
+            w_stamp, w_vals = _decode(reader, raws[w_name][1], WRENCH_TYPE, 6)
+            p_stamp, p_vals = _decode(reader, raws[p_name][1], POSE_TYPE, 7)
     except DatasetError:
         raise
     except _BAG_READ_ERRORS as err:
         raise DatasetError(f'cannot read bag {path}: {err} (corrupt or truncated recording? '
                            f'record it again or leave it out)') from err
-    w_ints = np.array([r[:2] for r in wrench_rows], dtype=np.int64).reshape(-1, 2)
-    p_ints = np.array([r[:2] for r in pose_rows], dtype=np.int64).reshape(-1, 2)
-    w_vals = np.array([r[2:] for r in wrench_rows], dtype=np.float64).reshape(-1, 6)
-    p_vals = np.array([r[2:] for r in pose_rows], dtype=np.float64).reshape(-1, 7)
     label_log = np.array([t for t, _ in labels], dtype=np.int64)
     label_values = np.array([v for _, v in labels], dtype=object)
     return _BagStreams(start_ns, end_ns, topics, w_name, p_name, l_name,
-                       w_ints[:, 0], w_ints[:, 1], w_vals, p_ints[:, 0], p_ints[:, 1],
+                       w_stamp, np.array(raws[w_name][0], dtype=np.int64), w_vals,
+                       p_stamp, np.array(raws[p_name][0], dtype=np.int64),
                        p_vals[:, :3], p_vals[:, 3:], label_log, label_values)
+
+
+def _decode(reader, raws: list, msgtype: str, n_floats: int) -> tuple[np.ndarray, np.ndarray]:
+    """Header stamps (n,) int64 and the float64 payload (n, n_floats) of stamped messages.
+
+    WrenchStamped (6 floats) and PoseStamped (7 floats) are a header and float64 fields only,
+    so messages of one length decode at once with numpy; anything else (frame ids of several
+    lengths, big-endian CDR) goes through rosbags' deserializer one message at a time.
+    """
+    fast = _decode_cdr_le(raws, n_floats)
+    if fast is not None:
+        return fast
+    stamps = np.empty(len(raws), dtype=np.int64)
+    values = np.empty((len(raws), n_floats))
+    for k, raw in enumerate(raws):
+        msg = reader.deserialize(raw, msgtype)
+        stamps[k] = _stamp_ns(msg.header)
+        if n_floats == 6:
+            f, t = msg.wrench.force, msg.wrench.torque
+            values[k] = (f.x, f.y, f.z, t.x, t.y, t.z)
+        else:
+            p, q = msg.pose.position, msg.pose.orientation
+            values[k] = (p.x, p.y, p.z, q.x, q.y, q.z, q.w)
+    return stamps, values
+
+
+def _decode_cdr_le(raws: list, n_floats: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """Vectorised decoding of little-endian CDR ``header + n_floats float64`` messages.
+
+    Layout: 4-byte encapsulation header (00 01 = CDR little endian), stamp.sec int32,
+    stamp.nanosec uint32, frame_id (uint32 length incl. NUL, bytes), padding to 8 (counted
+    from the end of the encapsulation header), the float64 fields. None if the messages do not
+    all share one length and that layout.
+    """
+    if not raws:
+        return np.zeros(0, dtype=np.int64), np.zeros((0, n_floats))
+    length = len(raws[0])
+    if length < 16 or any(len(r) != length for r in raws):
+        return None
+    buf = np.frombuffer(b''.join(raws), dtype=np.uint8).reshape(len(raws), length)
+    if not (np.all(buf[:, 0] == 0) and np.all(buf[:, 1] == 1)):
+        return None
+    header = np.ascontiguousarray(buf[:, 4:16]).view('<u4')
+    string_length = header[:, 2]
+    if not np.all(string_length == string_length[0]):
+        return None
+    body = 16 + int(string_length[0]) - 4
+    start = 4 + (body + 7) // 8 * 8
+    if start + 8 * n_floats != length:
+        return None
+    stamps = header[:, 0].view('<i4').astype(np.int64) * 1_000_000_000 + header[:, 1]
+    values = np.ascontiguousarray(buf[:, start:]).view('<f8')
+    return stamps, values.copy()
 
 
 class StderrProgress:

@@ -294,3 +294,23 @@ def test_progress_callback_reaches_the_total(tmp_path: Path):
     load_dataset(bag, progress=lambda done, total, name: calls.append((done, total, name)))
     assert calls[-1][0] == calls[-1][1] == 60 * 2 + 2 and calls[-1][2] == str(bag)
     assert all(b[0] >= a[0] for a, b in zip(calls, calls[1:]))
+
+
+@pytest.mark.parametrize('frame_ids', [['tool'], [''], ['a'], ['abcdefg'], ['abcdefgh'],
+                                       ['tool', 'flange_frame', 'x']])
+def test_cdr_decoding_matches_rosbags_for_any_frame_id(tmp_path: Path, frame_ids):
+    """The vectorised CDR path (one frame id) and the per-message fallback (several) agree."""
+    samples = synthetic_samples((('fs', 15), ('f-f', 15)), seed=15)
+    with BagWriter(tmp_path / 'run') as bag:
+        for k, stamp in enumerate(samples['stamps_ns'].tolist()):
+            frame = frame_ids[k % len(frame_ids)]
+            bag.write('/sim/contact_formation', LABEL_TYPE, stamp, label_cdr(samples['labels'][k]))
+            bag.write('/fri/wrench', WRENCH_TYPE, stamp,
+                      wrench_cdr(stamp, samples['wrench'][k], frame_id=frame))
+            bag.write('/fri/pose', POSE_TYPE, stamp, pose_cdr(
+                stamp, samples['position'][k], samples['quaternion'][k], frame_id=frame * 2))
+    data = load_dataset(tmp_path / 'run')
+    np.testing.assert_array_equal(data.wrench, samples['wrench'])
+    np.testing.assert_array_equal(data.position, samples['position'])
+    np.testing.assert_array_equal(data.quaternion, samples['quaternion'])
+    assert np.array_equal(data.stamps_ns, samples['stamps_ns'])

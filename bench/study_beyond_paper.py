@@ -353,6 +353,20 @@ def main(argv: list[str] | None = None) -> int:
     print('delay: time from the first sample of a new ground-truth CF to the first output of '
           'it; settled: to the start of 100 ms of uninterrupted output of it. detected: '
           'transitions with such an output before the next one.')
+    print()
+    print(f'Dwell-time sensitivity of EM-GMM k={args.components} + HMM (for reference, not used '
+          'for any choice): CSR % / switches / delay p50 ms')
+    dwell_grid = sorted({0.2, 1.0, round(dwell_time_s, 2), 10.0})
+    print(f'  {"dwell s":>8} ' + ' '.join(f'{rec.name:>22}' for rec in tests))
+    for dwell in dwell_grid:
+        cells = []
+        for rec in tests:
+            ll = plain.log_likelihoods(rec.features)
+            smoothed = StickyHMM(len(plain.labels_), dwell_time_s=dwell,
+                                 sample_rate_hz=SAMPLE_RATE_HZ).filter(ll)
+            s = score(winners(plain.labels_, smoothed), rec.truth, rec.stamps_ns)
+            cells.append(f'{100 * s.csr:6.2f} / {s.switches:4d} / {_delay(s).strip():>5}')
+        print(f'  {dwell:8.2f} ' + ' '.join(f'{c:>22}' for c in cells))
 
     print()
     print(f'Components per CF chosen by BIC over 1-8 (fit {auto_s:.2f} s; fixed k={args.components}: '

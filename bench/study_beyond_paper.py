@@ -47,6 +47,8 @@ TARGET_SWITCH_RATIO = 1.2
 TARGET_DELAY_MS = 50.0
 TARGET_UNKNOWN_NORMAL = 0.01
 TARGET_UNKNOWN_OOD = 0.90
+#: wrong samples this soon after a ground-truth transition are counted as transition errors
+NEAR_TRANSITION_MS = 300.0
 
 
 @dataclass
@@ -252,12 +254,29 @@ def smoothing_table(models: dict, tests: list[Recording], dwell_time_s: float) -
                     f'{s.true_switches:5d} {ratio:6.2f} {_delay(s):>12} {_delay(settled):>14} '
                     f'{s.n_transitions - s.missed:>4d}/{s.n_transitions:<4d}')
                 if method.endswith('+ HMM'):
+                    near, errors = errors_after_transitions(predicted, rec.truth)
                     checks.append(
                         f'  {rec.name}, {method}: CSR >= 99 %: {_yes(s.csr >= TARGET_CSR_SMOOTHED)}'
                         f'; switches <= 1.2x true: {_yes(ratio <= TARGET_SWITCH_RATIO)}'
                         f'; median delay <= 50 ms: '
-                        f'{_yes(s.delays_ms.size > 0 and np.median(s.delays_ms) <= TARGET_DELAY_MS)}')
+                        f'{_yes(s.delays_ms.size > 0 and np.median(s.delays_ms) <= TARGET_DELAY_MS)}'
+                        f'; {near} of its {errors} wrong samples lie within '
+                        f'{NEAR_TRANSITION_MS:.0f} ms after a ground-truth transition')
     return lines + ['targets met (smoothed):'] + checks
+
+
+def errors_after_transitions(predicted: np.ndarray, truth: np.ndarray) -> tuple[int, int]:
+    """(wrong samples within NEAR_TRANSITION_MS after an onset, all wrong samples), over
+    samples with a trained-CF ground truth."""
+    known = truth != OTHER
+    wrong = np.flatnonzero(known & (predicted != truth))
+    onsets = np.array(transition_onsets(truth), dtype=int)
+    near_samples = int(round(NEAR_TRANSITION_MS * SAMPLE_RATE_HZ / 1000))
+    if onsets.size == 0:
+        return 0, int(wrong.size)
+    last_onset = np.searchsorted(onsets, wrong, side='right') - 1
+    near = (last_onset >= 0) & (wrong - onsets[np.maximum(last_onset, 0)] < near_samples)
+    return int(near.sum()), int(wrong.size)
 
 
 def score_settled(predicted: np.ndarray, truth: np.ndarray, stamps_ns: np.ndarray,

@@ -41,10 +41,15 @@ class ImpedanceGains:
 class ImpedanceController:
     """Computes joint torques (list of 7) that pull the cube frame towards a set-point pose.
 
-    ``q_posture`` (7,) is the null-space posture the elbow is drawn to.
+    ``q_posture`` (7,) is the null-space posture the elbow is drawn to. The slowly varying parts
+    — the null-space projector (from the mass matrix) and the rotational gains turned into the
+    world frame — are refreshed every ``refresh_every`` calls (5 at 500 Hz: every 10 ms, while
+    the cube turns by well under a degree); Jacobian, velocities, errors and gravity/Coriolis
+    compensation are fresh at every call.
     """
 
-    def __init__(self, scene: CornerScene, gains: ImpedanceGains, q_posture):
+    def __init__(self, scene: CornerScene, gains: ImpedanceGains, q_posture,
+                 refresh_every: int = 5):
         self.scene = scene
         self.gains = gains
         g = gains
@@ -56,27 +61,44 @@ class ImpedanceController:
         self._d_rot_cube = g.rotational_damping * (eye - uu) + g.flange_rotational_damping * uu
         self._q_posture = np.asarray(q_posture, dtype=float)
         self._zeros = [0.0] * len(scene.joints)
+        self._refresh_every = int(refresh_every)
+        self._calls = 0
+        self._stiffness = np.zeros((6, 6))      # world frame, refreshed
+        self._damping = np.zeros((6, 6))
+        self._stiffness[:3, :3] = g.translational_stiffness * eye
+        self._damping[:3, :3] = g.translational_damping * eye
+        self._projector = np.eye(len(scene.joints))
         self.last_error_m = 0.0
 
-    def torques(self, position_d, quaternion_d) -> list[float]:
-        """Joint torques (N m) for the set-point (position (3,) m, quaternion (x, y, z, w))."""
+    def _refresh(self, q, jac: np.ndarray, rotation: np.ndarray) -> None:
+        sc = self.scene
+        self._stiffness[3:, 3:] = rotation @ self._k_rot_cube @ rotation.T
+        self._damping[3:, 3:] = rotation @ self._d_rot_cube @ rotation.T
+        # N = I - J^T Lambda J M^-1 with Lambda = (J M^-1 J^T)^-1; M symmetric: J M^-1 = A^T
+        mass = np.array(pb.calculateMassMatrix(sc.robot, q, physicsClientId=sc.client))
+        m_inv_jt = np.linalg.solve(mass, jac.T)                              # (7, 6)
+        lam = np.linalg.inv(jac @ m_inv_jt)                                 # (6, 6)
+        self._projector = np.eye(len(q)) - jac.T @ lam @ m_inv_jt.T
+
+    def torques(self, position_d, quaternion_d, position, quaternion, rotation) -> list[float]:
+        """Joint torques (N m) for the set-point (position_d (3,) m, quaternion_d (x, y, z, w)),
+        given the cube frame's current pose: position (3,), quaternion (4,), rotation (3, 3)."""
         sc, g = self.scene, self.gains
         c, robot = sc.client, sc.robot
         q, qd = sc.joint_state()
-        st = pb.getLinkState(robot, sc.cube_link, computeForwardKinematics=1,
-                             physicsClientId=c)
-        pos, quat = st[4], st[5]
         lin, ang = pb.calculateJacobian(robot, sc.cube_link, [0.0, 0.0, 0.0], q, self._zeros,
                                         self._zeros, physicsClientId=c)
         jac = np.array(lin + ang)                                    # (6, 7)
-        mass = np.array(pb.calculateMassMatrix(robot, q, physicsClientId=c))
+        if self._calls % self._refresh_every == 0:
+            self._refresh(q, jac, rotation)
+        self._calls += 1
         bias = pb.calculateInverseDynamics(robot, q, qd, self._zeros, physicsClientId=c)
         qd_a = np.array(qd)
         twist = jac @ qd_a                                           # (6,) v, w in world
 
         # rotation error e_R = rotation vector of R_d R^T, from q_d * q^-1 (world frame)
         x1, y1, z1, w1 = quaternion_d
-        x2, y2, z2, w2 = -quat[0], -quat[1], -quat[2], quat[3]
+        x2, y2, z2, w2 = -quaternion[0], -quaternion[1], -quaternion[2], quaternion[3]
         ex = w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2
         ey = w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2
         ez = w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2
@@ -85,21 +107,12 @@ class ImpedanceController:
             ex, ey, ez, ew = -ex, -ey, -ez, -ew
         sin_half = math.sqrt(ex * ex + ey * ey + ez * ez)
         scale = 2.0 * math.atan2(sin_half, ew) / sin_half if sin_half > 1e-12 else 2.0
-        rot = np.array(pb.getMatrixFromQuaternion(quat)).reshape(3, 3)
-        k_rot = rot @ self._k_rot_cube @ rot.T
-        d_rot = rot @ self._d_rot_cube @ rot.T
-        ep = (position_d[0] - pos[0], position_d[1] - pos[1], position_d[2] - pos[2])
-        self.last_error_m = math.sqrt(ep[0] ** 2 + ep[1] ** 2 + ep[2] ** 2)
-        kt, dt = g.translational_stiffness, g.translational_damping
-        wrench = np.empty(6)
-        wrench[:3] = [kt * ep[0], kt * ep[1], kt * ep[2]]
-        wrench[:3] -= dt * twist[:3]
-        wrench[3:] = k_rot @ [scale * ex, scale * ey, scale * ez] - d_rot @ twist[3:]
-
-        # dynamically consistent null-space projection of the posture torque
-        m_inv = np.linalg.inv(mass)
-        j_minv = jac @ m_inv
-        lam = np.linalg.inv(j_minv @ jac.T)
+        ep0 = position_d[0] - position[0]
+        ep1 = position_d[1] - position[1]
+        ep2 = position_d[2] - position[2]
+        self.last_error_m = math.sqrt(ep0 * ep0 + ep1 * ep1 + ep2 * ep2)
+        error = np.array([ep0, ep1, ep2, scale * ex, scale * ey, scale * ez])
+        wrench = self._stiffness @ error - self._damping @ twist
         tau0 = g.nullspace_stiffness * (self._q_posture - q) - g.nullspace_damping * qd_a
-        tau = jac.T @ (wrench - lam @ (j_minv @ tau0)) + tau0
+        tau = jac.T @ wrench + self._projector @ tau0
         return (tau + bias).tolist()

@@ -212,8 +212,10 @@ class CornerScene:
                              physicsClientId=self.client)
         return st[4], st[5]
 
-    def contact_wrench(self) -> tuple[np.ndarray, list[bool], bool]:
+    def contact_wrench(self, centre=None) -> tuple[np.ndarray, list[bool], bool]:
         """Contact forces on the cube now, from the last step's contact points.
+
+        ``centre`` (3,) is the cube centre now, if the caller has it (read here otherwise).
 
         Returns (wrench (6,): force in N and torque in N m about the cube centre, both in the
         world frame; in_contact (3,) per plane: whether the cube touches it, i.e. has a
@@ -221,8 +223,8 @@ class CornerScene:
         arm_contact: whether any arm link other than the cube touches a slab).
         """
         c = self.client
-        centre = pb.getLinkState(self.robot, self.cube_link, computeForwardKinematics=1,
-                                 physicsClientId=c)[4]
+        if centre is None:
+            centre = self.cube_pose()[0]
         cx, cy, cz = centre
         fx = fy = fz = tx = ty = tz = 0.0
         in_contact = [False, False, False]

@@ -104,6 +104,7 @@ class LwrCornerSim:
         self._in_contact = [False, False, False]
         self._arm_contact = False
         self._true_force_n = 0.0
+        self._read_pose()
         first = self.plan.segments[0]
         for _ in range(int(round(settle_s / self._control_dt_s))):
             self._control_step(first.position_m, first.quaternion_xyzw, filter_wrench=False)
@@ -122,19 +123,27 @@ class LwrCornerSim:
         sc.reset_joints(q)
         return q
 
+    def _read_pose(self) -> None:
+        # the cube pose after the last physics step: used by the contact wrench, the FRI
+        # model, the labeller and the controller's next torques (nothing moves in between)
+        self._position, self._quaternion = self.scene.cube_pose()
+        self._rotation = matrix_from_quaternion(self._quaternion)
+
     def _control_step(self, position_d, quaternion_d, filter_wrench: bool = True) -> None:
         sc = self.scene
         c, robot, joints = sc.client, sc.robot, sc.joints
-        tau = self.controller.torques(position_d, quaternion_d)
+        tau = self.controller.torques(position_d, quaternion_d, self._position, self._quaternion,
+                                      self._rotation)
         for _ in range(self._physics_per_control):
             pb.setJointMotorControlArray(robot, joints, pb.TORQUE_CONTROL, forces=tau,
                                          physicsClientId=c)
             pb.stepSimulation(physicsClientId=c)
-        wrench_world, self._in_contact, arm = sc.contact_wrench()
+        self._read_pose()
+        wrench_world, self._in_contact, arm = sc.contact_wrench(self._position)
         self._arm_contact = self._arm_contact or arm
         if filter_wrench:
-            rot = matrix_from_quaternion(sc.cube_pose()[1])
-            wrench_tool = np.concatenate([rot.T @ wrench_world[:3], rot.T @ wrench_world[3:]])
+            # force and torque into the tool frame at once: R^T [f t]
+            wrench_tool = (self._rotation.T @ wrench_world.reshape(2, 3).T).T.ravel()
             self.fri.update(wrench_tool, self._control_dt_s)
             self._true_force_n = math.sqrt(float(wrench_world[:3] @ wrench_world[:3]))
 
@@ -149,8 +158,7 @@ class LwrCornerSim:
             self._control_step(pos_d, quat_d)
             self.time_s += dt
         self._k += 1
-        position, quaternion = self.scene.cube_pose()
-        rot = matrix_from_quaternion(quaternion)
+        position, quaternion, rot = self._position, self._quaternion, self._rotation
         vertices = cube_vertices(position, rot, self.config.cube_side_m)
         label = label_contact_formation(vertices, self._planes_points, PLANE_NORMALS,
                                         self._in_contact, VERTEX_TOLERANCE_M)

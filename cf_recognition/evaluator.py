@@ -236,7 +236,8 @@ def write_plots(directory: Path, model, dataset, predicted: np.ndarray,
         safe = cf.replace('/', '_')
         written.append(plots.figure5_histograms(
             directory / f'figure5_histograms_{safe}.png', X, model.classifier, cf,
-            model.extractor.feature_names, data_description=f' (samples of {names})'))
+            model.extractor.feature_names,
+            data_description=f' of {names}'))
     return written
 
 

@@ -37,6 +37,17 @@ def concatenated_time_s(stamps_ns: np.ndarray, source: np.ndarray, gap_s: float 
     return t
 
 
+def panel_order(truth: np.ndarray, labels: Sequence[str]) -> list[str]:
+    """CFs in the order they first occur in ``truth`` (time order), then the rest of ``labels``.
+
+    For the paper's task A that is its own order (fs, v-f, e-f, ...), with no list in the code.
+    """
+    labels = list(labels)
+    _, first = np.unique(truth, return_index=True)
+    seen = [str(truth[i]) for i in np.sort(first)]
+    return [cf for cf in seen if cf in labels] + [cf for cf in labels if cf not in seen]
+
+
 def figure4_cf_outputs(path: str | Path, time_s: np.ndarray, truth: np.ndarray,
                        predicted: np.ndarray, labels: Sequence[str], title: str = '') -> Path:
     """Figure 4: one panel per CF, desired (green) vs model output (blue), 0/1 over time.
@@ -47,13 +58,15 @@ def figure4_cf_outputs(path: str | Path, time_s: np.ndarray, truth: np.ndarray,
     order = np.argsort(time_s, kind='stable')
     t, truth, predicted = time_s[order], truth[order], predicted[order]
     known = np.isin(truth, list(labels))
+    labels = panel_order(truth, labels)
     n = len(labels)
     fig, axes = plt.subplots(n, 1, figsize=(10, 1.25 * n + 1.0), sharex=True, squeeze=False)
     for k, (ax, cf) in enumerate(zip(axes[:, 0], labels)):
         desired = (truth == cf).astype(float)
         output = (predicted == cf).astype(float)
-        ax.fill_between(t, 0, 1.1, where=~known, step='post', color='0.88', linewidth=0,
-                        label='not a model CF (e.g. other)' if k == 0 else None)
+        if not known.all():
+            ax.fill_between(t, 0, 1.1, where=~known, step='post', color='0.88', linewidth=0,
+                            label='not a model CF (e.g. other)' if k == 0 else None)
         ax.step(t, desired, where='post', color='tab:green', linewidth=2.2, label='desired')
         ax.step(t, output * 0.92, where='post', color='tab:blue', linewidth=1.0,
                 label='EM-GMM output')
@@ -75,17 +88,13 @@ def figure4_cf_outputs(path: str | Path, time_s: np.ndarray, truth: np.ndarray,
     return path
 
 
-def mixture_marginal_density(classifier, cf_index: int, feature_index: int,
-                             x: np.ndarray) -> np.ndarray:
-    """Density (n,) of the fitted mixture of CF ``cf_index`` marginalised onto one raw feature.
+def marginal_components(classifier, cf_index: int, feature_index: int):
+    """The 1-D mixture of CF ``cf_index`` on one raw feature: (weights, means, sds), each (k,).
 
-    A joint mixture's marginal of feature j is the mixture of the components' 1-D normals
+    A joint mixture's marginal of feature j is the mixture of the components' normals
     N(mu_kj, Sigma_kjj); for 'per_signal' it is that signal's own 1-D mixture. Mixtures live in
-    standardised units z = (x - mean) / scale, so the raw density is p_z(z) / scale.
+    standardised units z = (x - mean) / scale; means and sds are returned in raw units.
     """
-    mean = classifier.feature_mean_[feature_index]
-    scale = classifier.feature_scale_[feature_index]
-    z = (np.asarray(x, dtype=np.float64) - mean) / scale
     if classifier.structure == 'joint':
         mix = classifier.mixtures_[cf_index]
         mu = mix.means_[:, feature_index]
@@ -95,9 +104,25 @@ def mixture_marginal_density(classifier, cf_index: int, feature_index: int,
         mix = classifier.mixtures_[cf_index][feature_index]
         mu = mix.means_[:, 0]
         var = np.asarray(mix.covariances_).reshape(mix.n_components)
-    w = mix.weights_
-    dens = np.exp(-0.5 * (z[:, None] - mu) ** 2 / var) / np.sqrt(2 * np.pi * var)
-    return (dens * w).sum(axis=1) / scale
+    mean = classifier.feature_mean_[feature_index]
+    scale = classifier.feature_scale_[feature_index]
+    return np.asarray(mix.weights_), mean + scale * mu, scale * np.sqrt(var)
+
+
+def mixture_marginal_density(classifier, cf_index: int, feature_index: int,
+                             x: np.ndarray) -> np.ndarray:
+    """Density (n,) at raw values x (n,) of CF ``cf_index``'s mixture on one feature."""
+    w, mu, sd = marginal_components(classifier, cf_index, feature_index)
+    x = np.asarray(x, dtype=np.float64)[:, None]
+    return (w * np.exp(-0.5 * ((x - mu) / sd) ** 2) / (np.sqrt(2 * np.pi) * sd)).sum(axis=1)
+
+
+def mixture_marginal_range(classifier, cf_index: int, feature_index: int,
+                           n_sd: float = 3.0) -> tuple[float, float]:
+    """Raw-unit range (lo, hi) covering mean +- n_sd sd of every component with weight > 1%."""
+    w, mu, sd = marginal_components(classifier, cf_index, feature_index)
+    keep = w > 0.01
+    return float(np.min(mu[keep] - n_sd * sd[keep])), float(np.max(mu[keep] + n_sd * sd[keep]))
 
 
 def figure5_histograms(path: str | Path, features: np.ndarray, classifier, cf: str,
@@ -115,23 +140,27 @@ def figure5_histograms(path: str | Path, features: np.ndarray, classifier, cf: s
     for j, name in enumerate(feature_names):
         ax = axes[j // cols, j % cols]
         values = features[:, j]
-        lo, hi = np.min(values), np.max(values)
+        # Bins over the central 99% of the samples (a stray sample must not squash them), the
+        # density over that and the mixture's own central range (they differ when the model
+        # was fitted on another run).
+        lo, hi = np.quantile(values, [0.005, 0.995])
         if not hi > lo:
             lo, hi = lo - 0.5, hi + 0.5
-        pad = 0.1 * (hi - lo)
+        m_lo, m_hi = mixture_marginal_range(classifier, cf_index, j)
+        pad = 0.05 * (hi - lo)
+        x = np.linspace(min(lo - pad, m_lo), max(hi + pad, m_hi), 600)
         ax.hist(values, bins=bins, range=(lo, hi), density=True, color='0.7',
                 edgecolor='0.5', linewidth=0.3, label='samples')
-        x = np.linspace(lo - pad, hi + pad, 400)
         ax.plot(x, mixture_marginal_density(classifier, cf_index, j, x), color='tab:red',
-                linewidth=1.4, label='fitted mixture (marginal)')
+                linewidth=1.4, label='mixture fitted on the training data (marginal)')
         ax.set_xlabel(f'({chr(ord("a") + j)}) {SIGNAL_LABELS.get(name, name)}', fontsize=9)
         ax.tick_params(labelsize=7)
         ax.ticklabel_format(axis='x', style='sci', scilimits=(-3, 4), useOffset=False)
     for j in range(d, rows * cols):
         axes[j // cols, j % cols].axis('off')
     axes[0, 0].legend(fontsize=7, frameon=False)
-    fig.suptitle(f'Figure 5: histograms of the {cf} CF{data_description} '
-                 f'with the fitted mixture\'s marginal density ({features.shape[0]} samples)',
+    fig.suptitle(f'Figure 5: histograms of the {cf} CF ({features.shape[0]} samples'
+                 f'{data_description}) and the fitted mixture\'s marginal density',
                  fontsize=10)
     fig.tight_layout()
     path = Path(path)

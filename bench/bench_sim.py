@@ -115,19 +115,23 @@ def main(argv: list[str] | None = None) -> int:
     task, runs, live_s = args.task, args.runs, args.live_s
     if args.quick:
         task, runs, live_s = 'short', 1, 5.0
-    print(f'headless real-time factor, task {task}, median of {runs} runs (seeds 0..{runs - 1})')
-    rows = []
-    for label, fn in [('sim, control 500 Hz (ours, default)', lambda s: headless_ratio(task, s, 500.0)),
-                      ('sim, control 1 kHz (peer setting)', lambda s: headless_ratio(task, s, 1000.0)),
-                      ('simulate_to_bag (sim + mcap)', lambda s: bag_ratio(task, s))]:
-        ratios = [fn(seed) for seed in range(runs)]
-        rows.append((label, statistics.median(ratios), min(ratios), max(ratios)))
+    print(f'headless real-time factor, task {task}, median of {runs} runs (seeds 0..{runs - 1}); '
+          f'load average before: {os.getloadavg()[0]:.2f}')
+    configs = [('sim, control 500 Hz (ours, default)', lambda s: headless_ratio(task, s, 500.0)),
+               ('sim, control 1 kHz (peer setting)', lambda s: headless_ratio(task, s, 1000.0)),
+               ('simulate_to_bag (sim + mcap)', lambda s: bag_ratio(task, s))]
+    ratios: dict[str, list[float]] = {label: [] for label, _ in configs}
+    for seed in range(runs):
+        for label, fn in configs:        # interleaved, so every setting sees the same load
+            ratios[label].append(fn(seed))
     print(f'  {"":38s} {"median":>8s} {"min":>7s} {"max":>7s}')
-    for label, med, lo, hi in rows:
-        print(f'  {label:38s} {med:7.1f}x {lo:6.1f}x {hi:6.1f}x')
+    for label, values in ratios.items():
+        print(f'  {label:38s} {statistics.median(values):7.1f}x {min(values):6.1f}x '
+              f'{max(values):6.1f}x')
     print('  DESIGN.md prototype (peer): 3.3x at 1 kHz control, 4.9x at 500 Hz')
     print()
-    print(f'live lwr_sim node, task {task}, {live_s:.0f} s window, subscriber in another process')
+    print(f'live lwr_sim node, task {task}, {live_s:.0f} s window, subscriber in another process; '
+          f'load average before: {os.getloadavg()[0]:.2f}')
     r = live(live_s, task)
     print(f'  messages {r["messages"]}, rate {r["rate_hz"]:.2f} Hz (node reports '
           f'{r["node_rate_hz"]:.2f} Hz)')

@@ -2,4 +2,16 @@
 
 The simulation core (scene, controller, labeller, FRI-like sampler) imports no rclpy;
 ``sim_node`` is the rclpy shell that runs it in real time.
+
+- ``scene``: the arm (pybullet_data's kuka_iiwa) with the cube merged into its URDF, the corner
+  of three softened finite slabs;
+- ``controller``: torque-mode Cartesian impedance control with null-space posture;
+- ``tasks``: YAML set-point scripts (``tasks/A.yaml``, ``B.yaml``, ``short.yaml``) and their
+  seeded variation;
+- ``labeller``: the CF from the cube's vertices against the planes (pure geometry);
+- ``fri``: the FRI-like measurement model (wrench low-pass, bias, noise; pose noise);
+- ``sim``: ``LwrCornerSim(task, seed).step_sample() -> FriSample | None``;
+- ``record``: ``cf-recognition simulate`` (headless, to a rosbag2);
+- ``plot_run``: ``cf-recognition plot-run`` (the paper's Figure 2);
+- ``sim_node``: the ``lwr_sim`` node.
 """

@@ -130,7 +130,7 @@ def parse_task(data: object, source: str = 'task') -> Task:
         where = f'{source}: waypoint {i}'
         if not isinstance(raw, dict) or set(raw) - _WAYPOINT_KEYS:
             raise TaskError(f'{where}: expected a mapping with keys among {sorted(_WAYPOINT_KEYS)}')
-        gap = _plane_values(raw.get('gap_m'), where, 'gap_m', minimum=-0.0)
+        gap = _plane_values(raw.get('gap_m'), where, 'gap_m', minimum=0.0)
         press = _plane_values(raw.get('press_n'), where, 'press_n', minimum=0.0)
         if set(gap) & set(press):
             raise TaskError(f'{where}: plane(s) {sorted(set(gap) & set(press))} both at a gap and '
@@ -185,13 +185,14 @@ class Segment:
     force_n: tuple[float, float, float]     # commanded normal force per plane (0 = at a gap)
 
 
-@dataclass(frozen=True)
+@dataclass
 class Plan:
     """One realised run: where the corner is, the friction, and the timed set-points."""
 
     corner_m: tuple[float, float, float]
     lateral_friction: float
     segments: tuple[Segment, ...]
+    _index: int = field(default=0, repr=False, compare=False)   # segment of the last lookup
 
     @property
     def duration_s(self) -> float:
@@ -205,7 +206,7 @@ class Plan:
             k = 0
             while k < len(segs) - 1 and t_s >= segs[k].t_end_s:
                 k += 1
-            self._cache_index(k)
+            self._index = k
         seg = segs[k]
         if k == 0 or t_s >= seg.t_reach_s:
             return seg.position_m, seg.quaternion_xyzw, seg
@@ -216,11 +217,6 @@ class Plan:
         pos = (p0[0] + s * (p1[0] - p0[0]), p0[1] + s * (p1[1] - p0[1]),
                p0[2] + s * (p1[2] - p0[2]))
         return pos, slerp(prev.quaternion_xyzw, seg.quaternion_xyzw, s), seg
-
-    _index = 0
-
-    def _cache_index(self, k: int) -> None:
-        object.__setattr__(self, '_index', k)
 
 
 def slerp(q0, q1, s: float) -> tuple[float, float, float, float]:

@@ -99,7 +99,7 @@ def plot_run(path: str | Path, out: str | Path, title: str | None = None) -> Pat
     extra = iter(_EXTRA_COLOURS * 10)
     colours = {lab: CF_COLOURS.get(lab) or next(extra) for lab in order}
 
-    fig, axes = plt.subplots(4, 1, figsize=(12, 9.5), sharex=True)
+    fig, axes = plt.subplots(4, 1, figsize=(13, 9.5), sharex=True)
     position_cm = (run['position'] - run['position'][0]) * 100.0
     panels = [
         (run['wrench_t'], run['wrench'][:, :3], '(a) force (N)', ('$F_x$', '$F_y$', '$F_z$')),
@@ -117,7 +117,7 @@ def plot_run(path: str | Path, out: str | Path, title: str | None = None) -> Pat
             ax.plot(t, values[:, k], lw=0.7, color=line_colours[k], label=names[k], zorder=2)
         ax.set_ylabel(ylabel)
         ax.grid(True, lw=0.3, alpha=0.6, zorder=1)
-        ax.legend(loc='upper right', fontsize=8, ncol=3, framealpha=0.8)
+        ax.legend(loc='upper left', bbox_to_anchor=(1.005, 1.0), fontsize=8, frameon=False)
         ax.margins(x=0)
     axes[-1].set_xlabel('time (s)')
     # CF names along the top of the first panel, one per held run (>= 1 s)

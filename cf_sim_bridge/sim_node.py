@@ -13,7 +13,8 @@ Wrench and pose carry one header stamp: the node's clock when the tick publishes
 names are relative (a namespace moves them). Every ``diagnostics_period_s`` the node publishes
 ``/diagnostics`` (diagnostic_msgs/DiagnosticArray) with the achieved rate and the tick-interval
 jitter (p50/p99 of |interval - period|) over that period, sample count and the current CF.
-Starting the next run of a looped task (loading the scene) delays one tick by about 0.1 s. At the end of the task it either starts the next run
+Starting the next run of a looped task (loading the scene) delays one tick by about 0.1 s.
+At the end of the task it either starts the next run
 (``end_of_task: loop``, seed + 1 each time, like one more demonstration) or stops publishing
 (``stop``).
 

@@ -19,7 +19,8 @@ def place(tilt_deg, touch=(), clear_m=0.05):
     (sunk by SINK_M) and keeps ``clear_m`` from the others; and the contact flags."""
     rot = tilt_matrix(tilt_deg)
     extent = 0.5 * SIDE_M * np.abs(rot).sum(axis=1)
-    offset = {name: (-SINK_M if name in touch else clear_m) for name in ('floor', 'wall_x', 'wall_y')}
+    offset = {name: (-SINK_M if name in touch else clear_m)
+              for name in ('floor', 'wall_x', 'wall_y')}
     centre = np.array([-(extent[0] + offset['wall_x']), -(extent[1] + offset['wall_y']),
                        extent[2] + offset['floor']])
     in_contact = [name in touch for name in ('floor', 'wall_x', 'wall_y')]
@@ -35,7 +36,7 @@ def label(vertices, in_contact):
     ((12, -14, 0), ('floor',), 'v-f'),
     ((16, 0, 0), ('floor',), 'e-f'),
     ((0, 0, 0), ('floor',), 'f-f'),
-    ((0, 0, 15), ('floor', 'wall_x'), 'ef-2f'),        # face on the floor, vertical edge on the wall
+    ((0, 0, 15), ('floor', 'wall_x'), 'ef-2f'),        # face on the floor, an edge on the wall
     ((15, 0, 0), ('floor', 'wall_x'), 'ef-2f'),        # edge on the floor, face on the wall
     ((0, 0, 0), ('floor', 'wall_x'), '2f-2f'),
     ((0, 0, 0), ('wall_x', 'wall_y'), '2f-2f'),

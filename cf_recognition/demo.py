@@ -14,6 +14,7 @@ closes its bag on SIGINT).
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import shutil
 import signal
@@ -121,6 +122,7 @@ class _Children:
         self.log_dir = log_dir
         self.env = env
         self.procs: list[tuple[str, subprocess.Popen, object]] = []
+        self.pids: dict[str, int] = {}
 
     def start(self, name: str, module: str, params: dict) -> subprocess.Popen:
         cmd = [sys.executable, '-m', module, '--ros-args']
@@ -130,6 +132,7 @@ class _Children:
         proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=self.env,
                                 start_new_session=True)
         self.procs.append((name, proc, log))
+        self.pids[name] = proc.pid
         return proc
 
     def dead(self) -> list[str]:
@@ -138,6 +141,16 @@ class _Children:
     def stop_all(self) -> dict[str, int]:
         """SIGINT each child (newest first), wait, escalate; returns the exit codes."""
         codes = {}
+        # A second Ctrl-C must not leave children behind half-stopped: finish the shutdown.
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+        try:
+            self._stop_each(codes)
+        finally:
+            signal.signal(signal.SIGINT, previous)
+        self.procs.clear()
+        return codes
+
+    def _stop_each(self, codes: dict) -> None:
         for name, proc, log in reversed(self.procs):
             if proc.poll() is None:
                 proc.send_signal(signal.SIGINT)
@@ -152,8 +165,6 @@ class _Children:
                         proc.wait()
             codes[name] = proc.returncode
             log.close()
-        self.procs.clear()
-        return codes
 
 
 def _run_subcommand(module_name: str, argv: list[str]) -> int:
@@ -170,7 +181,8 @@ def _step(text: str) -> None:
     print(f'\n== {text}', flush=True)
 
 
-def _live(args, out: Path, model: Path, live_bag: Path, logs: Path) -> tuple[LiveScore, dict]:
+def _live(args, model: Path, live_bag: Path, logs: Path) -> tuple[LiveScore, dict, dict, bool]:
+    """Run the three nodes and score them; returns (score, exit codes, pids, interrupted)."""
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import WrenchStamped
@@ -205,10 +217,11 @@ def _live(args, out: Path, model: Path, live_bag: Path, logs: Path) -> tuple[Liv
     node.create_subscription(String, 'recognizer/contact_formation', on_output, 100)
 
     codes: dict = {}
+    interrupted = False
     tty = sys.stderr.isatty()
     try:
         children.start('recorder', 'cf_recognition.recorder_node',
-                       {'output': str(live_bag)})
+                       {'output_path': str(live_bag)})
         children.start('recognizer', 'cf_recognition.recognizer_node',
                        {'model_path': str(model), 'smoothing': args.smoothing})
         # Give the recorder and recognizer a head start on discovery so the first samples land.
@@ -216,7 +229,7 @@ def _live(args, out: Path, model: Path, live_bag: Path, logs: Path) -> tuple[Liv
         while clock() - start < 3.0:
             executor.spin_once(timeout_sec=0.05)
         children.start('lwr_sim', 'cf_sim_bridge.sim_node',
-                       {'task': args.live_task, 'seed': args.live_seed, 'at_end': 'stop'})
+                       {'task': args.live_task, 'seed': args.live_seed, 'end_of_task': 'stop'})
         start = clock()
         last_print = 0.0
         while True:
@@ -246,6 +259,8 @@ def _live(args, out: Path, model: Path, live_bag: Path, logs: Path) -> tuple[Liv
                     print('\r' + line, end='', file=sys.stderr, flush=True)
                 else:
                     print(line, file=sys.stderr, flush=True)
+    except KeyboardInterrupt:
+        interrupted = True
     finally:
         if tty:
             print(file=sys.stderr)
@@ -257,7 +272,7 @@ def _live(args, out: Path, model: Path, live_bag: Path, logs: Path) -> tuple[Liv
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=context)
-    return score, codes
+    return score, codes, children.pids, interrupted
 
 
 def run(args: argparse.Namespace) -> int:
@@ -292,24 +307,31 @@ def run(args: argparse.Namespace) -> int:
     _step(f'3/4 live: simulator (task {args.live_task}, seed {args.live_seed}) -> DDS -> '
           'recognizer, recorded by the recorder')
     shutil.rmtree(live_bag, ignore_errors=True)
-    interrupted = False
     try:
-        score, codes = _live(args, out, model, live_bag, logs)
-    except KeyboardInterrupt:
-        interrupted = True
-        score, codes = LiveScore(), {}
+        score, codes, pids, interrupted = _live(args, model, live_bag, logs)
     except RuntimeError as err:
         print(f'demo: {err}', file=sys.stderr)
         return 1
 
     _step('4/4 results')
-    if not interrupted:
+    if interrupted:
+        print('interrupted: every process was stopped; the live bag keeps what it recorded')
+    if score.n_scored:
         print(f'live CSR: {100 * score.csr:.1f}% over {score.n_scored} samples '
               f'({score.n_other} transition samples labelled "other" not scored; '
               f'{score.n_outputs} recognizer outputs received)')
         for cf, (hits, total) in sorted(score.per_cf.items()):
             print(f'  {cf:6s} {100 * hits / total:5.1f}% of {total}')
         print('processes exited with: ' + ', '.join(f'{k}={v}' for k, v in codes.items()))
+    summary = {
+        'live_csr': score.csr if score.n_scored else None,
+        'live_samples_scored': score.n_scored, 'live_outputs': score.n_outputs,
+        'live_other': score.n_other,
+        'live_per_cf': {cf: hits / total for cf, (hits, total) in score.per_cf.items()},
+        'exit_codes': codes, 'pids': pids, 'interrupted': interrupted,
+        'train_bag': str(train_bag), 'live_bag': str(live_bag), 'model': str(model),
+    }
+    (out / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
     if live_bag.exists():
         eval_args = [str(model), str(live_bag)]
         if not args.no_plots:
@@ -319,7 +341,7 @@ def run(args: argparse.Namespace) -> int:
         _run_subcommand('cf_sim_bridge.plot_run',
                         [str(train_bag), '--out', str(plots / 'training_run.png')])
     print(f'\ntraining bag: {train_bag}\nlive bag:     {live_bag}\nmodel:        {model}\n'
-          f'plots:        {plots}\nlogs:         {logs}\n'
+          f'plots:        {plots}\nlogs:         {logs}\nsummary:      {out / "summary.json"}\n'
           f'took {time.monotonic() - t0:.0f} s\n'
           'watch it live: run `make demo` (or the nodes) and, with ROS 2 sourced, '
           '`ros2 topic echo /recognizer/contact_formation` or `/recognizer/posterior`')

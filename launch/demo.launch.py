@@ -31,5 +31,5 @@ def generate_launch_description() -> LaunchDescription:
              output='screen',
              parameters=[str(config / 'recognizer.yaml'), {'model_path': model_path}]),
         Node(package='cf_recognition', executable='recorder', name='recorder', output='screen',
-             parameters=[str(config / 'recorder.yaml'), {'output': record}]),
+             parameters=[str(config / 'recorder.yaml'), {'output_path': record}]),
     ])

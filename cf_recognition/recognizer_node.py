@@ -35,6 +35,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
@@ -253,14 +254,25 @@ class RecognizerNode(Node):
         sensor_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=settings['qos_depth'],
                                 reliability=ReliabilityPolicy.BEST_EFFORT,
                                 durability=DurabilityPolicy.VOLATILE)
-        self._cf_pub = self.create_publisher(String, '~/contact_formation', 10)
-        self._ll_pub = self.create_publisher(DiagnosticArray, '~/log_likelihoods', 10)
-        self._posterior_pub = self.create_publisher(DiagnosticArray, '~/posterior', 10)
+        # Per-sample entities without rclpy's default QoS-event handlers: each handler is one
+        # more waitable the executor rebuilds into its wait set for every message (measured:
+        # most of the node's per-message CPU). Incompatible QoS is still reported by the peer
+        # (its own default handler); a best-effort volatile subscription is compatible with
+        # every publisher anyway.
+        quiet_pub = PublisherEventCallbacks(use_default_callbacks=False)
+        quiet_sub = SubscriptionEventCallbacks(use_default_callbacks=False)
+        self._cf_pub = self.create_publisher(String, '~/contact_formation', 10,
+                                             event_callbacks=quiet_pub)
+        self._ll_pub = self.create_publisher(DiagnosticArray, '~/log_likelihoods', 10,
+                                             event_callbacks=quiet_pub)
+        self._posterior_pub = self.create_publisher(DiagnosticArray, '~/posterior', 10,
+                                                    event_callbacks=quiet_pub)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self._wrench_sub = self.create_subscription(WrenchStamped, WRENCH_TOPIC,
-                                                    self._on_wrench, sensor_qos)
+                                                    self._on_wrench, sensor_qos,
+                                                    event_callbacks=quiet_sub)
         self._pose_sub = self.create_subscription(PoseStamped, POSE_TOPIC, self._on_pose,
-                                                  sensor_qos)
+                                                  sensor_qos, event_callbacks=quiet_sub)
         self._reload_srv = self.create_service(Trigger, '~/reload_model', self._on_reload)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._diag_timer = self.create_timer(settings['diagnostics_period_s'],

@@ -1,0 +1,284 @@
+"""End-to-end latency of the recognizer next to the transport floor, separate processes.
+
+    .venv/bin/python bench/bench_recognizer.py [--model MODEL.npz] [--seconds 10]
+
+Three processes per target: this one publishes fri/pose then fri/wrench (same stamp, the
+FRI's order: the wrench completes the pair) at a fixed rate; the target answers; a sink
+process receives the answers. Latency = wrench published -> answer received, both taken
+with CLOCK_MONOTONIC (``time.monotonic_ns``, one clock for every process on Linux).
+
+- ``relay``: a plain rclpy node that republishes each WrenchStamped on relay/wrench (two
+  transport hops, no work: the floor); it also subscribes fri/pose, as the recognizer does;
+- ``recognizer``: ``python -m cf_recognition.recognizer_node``; the answer is
+  ~/contact_formation. A String has no stamp: the k-th CF belongs to the k-th
+  ~/log_likelihoods (published right after it with the input stamp; both reliable, in order).
+
+Printed per target and rate: p50/p99 latency, messages lost, and the target's CPU share of
+one core (utime + stime from /proc/<pid>/stat over the measured window). Targets: the
+recognizer adds <= 0.2 ms at p50 over the relay; no loss at 1 kHz; <= 10 % of a core at
+100 Hz. Without --model it fits a 7-CF model on synthetic data (12-D, 3 components, full).
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+os.environ.setdefault('ROS_DOMAIN_ID', str(100 + os.getpid() % 90))
+os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
+
+import rclpy  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from geometry_msgs.msg import PoseStamped, WrenchStamped  # noqa: E402
+from rclpy.executors import ExternalShutdownException  # noqa: E402
+from rclpy.qos import QoSProfile, qos_profile_sensor_data  # noqa: E402
+from std_msgs.msg import String  # noqa: E402
+
+from cf_recognition.ros_convert import pose_stamped, stamp_to_ns, wrench_stamped  # noqa: E402
+
+CLK_TCK = os.sysconf('SC_CLK_TCK')
+#: subscription depth of relay and recognizer alike (the recognizer's qos_depth)
+QOS_DEPTH = 100
+SENSOR_QOS = QoSProfile(history=qos_profile_sensor_data.history, depth=QOS_DEPTH,
+                        reliability=qos_profile_sensor_data.reliability,
+                        durability=qos_profile_sensor_data.durability)
+LABELS = ('fs', 'v-f', 'e-f', 'f-f', 'ef-2f', '2f-2f', '3f-3f')
+ANSWER_TOPIC = {'relay': 'relay/wrench', 'recognizer': 'recognizer/contact_formation'}
+
+
+def synthetic_model(path: Path) -> Path:
+    """A 7-CF model fitted on synthetic wrench/pose data, saved with model_io."""
+    from scipy.spatial.transform import Rotation
+    from threadpoolctl import threadpool_limits
+
+    from cf_recognition import model_io
+    from cf_recognition.classifier import CFClassifier
+    from cf_recognition.features import FeatureExtractor
+
+    rng = np.random.default_rng(0)
+    n = 1000
+    w, p, q, labels = [], [], [], []
+    for k, label in enumerate(LABELS):
+        w.append(rng.normal([k, -k, -3 * k, 0.1, 0, 0], [1, 1, 2, .05, .05, .02], (n, 6)))
+        p.append(rng.normal([0.75, 0.45, 0.3 - 0.003 * k], 0.002, (n, 3)))
+        q.append((Rotation.from_euler('x', 180, degrees=True)
+                  * Rotation.from_rotvec(np.deg2rad(rng.normal([0, 2 * k, 0], 1.5, (n, 3))))
+                  ).as_quat())
+        labels += [label] * n
+    w, p, q = np.vstack(w), np.vstack(p), np.vstack(q)
+    extractor = FeatureExtractor.fitted(q)
+    with threadpool_limits(1):
+        classifier = CFClassifier(n_components=3, random_state=0).fit(
+            extractor.transform(w, p, q), np.array(labels))
+    model_io.save_model(model_io.CFModel(classifier=classifier, extractor=extractor,
+                                         metadata={'source': 'bench_recognizer'}), path)
+    return path
+
+
+def _spin(node) -> None:
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def run_relay() -> int:
+    """The floor: republish every wrench on relay/wrench (pose taken and dropped)."""
+    rclpy.init()
+    node = rclpy.create_node('relay')
+    out = node.create_publisher(WrenchStamped, 'relay/wrench', 10)
+    node.create_subscription(WrenchStamped, 'fri/wrench', out.publish, SENSOR_QOS)
+    node.create_subscription(PoseStamped, 'fri/pose', lambda msg: None, SENSOR_QOS)
+    _spin(node)
+    return 0
+
+
+def run_sink(out: Path) -> int:
+    """Record answer arrival times (and stamps) until SIGINT, then write them to ``out``."""
+    rclpy.init()
+    node = rclpy.create_node('bench_sink')
+    relay_ns, relay_stamp, cf_ns, ll_stamp = [], [], [], []
+
+    def on_relay(msg: WrenchStamped) -> None:
+        relay_ns.append(time.monotonic_ns())
+        relay_stamp.append(stamp_to_ns(msg.header.stamp))
+
+    def on_cf(msg: String) -> None:
+        cf_ns.append(time.monotonic_ns())
+
+    def on_ll(msg: DiagnosticArray) -> None:
+        ll_stamp.append(stamp_to_ns(msg.header.stamp))
+
+    node.create_subscription(WrenchStamped, 'relay/wrench', on_relay, 1000)
+    node.create_subscription(String, 'recognizer/contact_formation', on_cf, 1000)
+    node.create_subscription(DiagnosticArray, 'recognizer/log_likelihoods', on_ll, 1000)
+    _spin(node)
+    np.savez(out, relay_ns=np.array(relay_ns, np.int64), relay_stamp=np.array(relay_stamp,
+             np.int64), cf_ns=np.array(cf_ns, np.int64), ll_stamp=np.array(ll_stamp, np.int64))
+    return 0
+
+
+def cpu_ticks(pid: int) -> int:
+    """utime + stime of a process in clock ticks (fields 14 and 15 of /proc/<pid>/stat)."""
+    fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    return int(fields[11]) + int(fields[12])
+
+
+class Source:
+    """Publishes the FRI streams at a fixed rate and remembers when each wrench left."""
+
+    def __init__(self, node) -> None:
+        self.node = node
+        self.wrench_pub = node.create_publisher(WrenchStamped, 'fri/wrench', 10)
+        self.pose_pub = node.create_publisher(PoseStamped, 'fri/pose', 10)
+        self.sent_ns: dict[int, int] = {}
+        self.late = 0
+        self.w = wrench_stamped(0, [1.0, -1.0, -3.0, 0.1, 0.0, 0.0])
+        self.p = pose_stamped(0, [0.75, 0.45, 0.3], [1.0, 0.0, 0.0, 0.0])
+
+    def stream(self, rate_hz: float, n: int, stamp0_ns: int) -> dict[int, int]:
+        """Publish n samples on absolute deadlines; return {stamp_ns: wrench publish time}."""
+        rng = np.random.default_rng(1)
+        forces = rng.normal([3.0, -3.0, -9.0], 2.0, (n, 3)).tolist()
+        period_ns = int(1e9 / rate_hz)
+        sent: dict[int, int] = {}
+        t0 = time.monotonic_ns() + 1_000_000
+        for k in range(n):
+            left = t0 + k * period_ns - time.monotonic_ns()
+            if left > 0:
+                time.sleep(left * 1e-9)
+            elif left < -period_ns:
+                self.late += 1
+            stamp_ns = stamp0_ns + k * period_ns
+            stamp = self.w.header.stamp
+            stamp.sec, stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+            self.p.header.stamp = stamp
+            f = self.w.wrench.force
+            f.x, f.y, f.z = forces[k]
+            self.pose_pub.publish(self.p)
+            sent[stamp_ns] = time.monotonic_ns()
+            self.wrench_pub.publish(self.w)
+        return sent
+
+    def wait_for(self, target: str, timeout_s: float = 30.0) -> None:
+        topic = ANSWER_TOPIC[target]
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if (self.wrench_pub.get_subscription_count() >= 1
+                    and self.pose_pub.get_subscription_count() >= 1
+                    and self.node.count_publishers(topic) >= 1
+                    and self.node.count_subscribers(topic) >= 1):
+                time.sleep(1.0)  # let the sink's readers match the target's writers
+                return
+            time.sleep(0.05)
+        raise RuntimeError(f'{target} or the sink never appeared on {topic}')
+
+
+def answers(target: str, data) -> tuple[np.ndarray, np.ndarray, bool]:
+    """(stamp_ns, arrival_ns) of every answer; and whether CF/ll counts disagreed."""
+    if target == 'relay':
+        return data['relay_stamp'], data['relay_ns'], False
+    cf_ns, ll_stamp = data['cf_ns'], data['ll_stamp']
+    k = min(len(cf_ns), len(ll_stamp))
+    return ll_stamp[:k], cf_ns[:k], len(cf_ns) != len(ll_stamp)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--model', type=Path, help='model file (default: a synthetic 7-CF one)')
+    parser.add_argument('--seconds', type=float, default=10.0,
+                        help='measured seconds per target and rate (default: %(default)s)')
+    parser.add_argument('--rates', type=float, nargs='+', default=[100.0, 1000.0])
+    parser.add_argument('--relay', action='store_true', help=argparse.SUPPRESS)
+    parser.add_argument('--sink', type=Path, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.relay:
+        return run_relay()
+    if args.sink:
+        return run_sink(args.sink)
+
+    tmp = tempfile.TemporaryDirectory()
+    model = args.model or synthetic_model(Path(tmp.name) / 'bench_model.npz')
+    targets = {
+        'relay': [sys.executable, __file__, '--relay'],
+        'recognizer': [sys.executable, '-m', 'cf_recognition.recognizer_node', '--ros-args',
+                       '-p', f'model_path:={model}', '-p', f'qos_depth:={QOS_DEPTH}',
+                       '--log-level', 'warn'],
+    }
+    rclpy.init()
+    node = rclpy.create_node('bench_source')
+    source = Source(node)
+    rows = []
+    stamp0 = 1_000_000_000_000
+    try:
+        for target, command in targets.items():
+            sink_file = Path(tmp.name) / f'{target}_sink.npz'
+            sink = subprocess.Popen([sys.executable, __file__, '--sink', str(sink_file)])
+            process = subprocess.Popen(command)
+            phases = []
+            try:
+                source.wait_for(target)
+                source.stream(100.0, 200, stamp0)  # warm-up, not measured
+                stamp0 += 10 ** 11
+                for rate in args.rates:
+                    n = int(rate * args.seconds)
+                    ticks0, wall0 = cpu_ticks(process.pid), time.monotonic()
+                    sent = source.stream(rate, n, stamp0)
+                    ticks1, wall1 = cpu_ticks(process.pid), time.monotonic()
+                    time.sleep(0.5)  # answers in flight
+                    phases.append((rate, sent, 100.0 * (ticks1 - ticks0) / CLK_TCK
+                                   / (wall1 - wall0)))
+                    stamp0 += 10 ** 11
+            finally:
+                for child in (process, sink):
+                    child.send_signal(signal.SIGINT)
+                    child.wait(timeout=20)
+            stamps, arrived_ns, mismatched = answers(target, np.load(sink_file))
+            for rate, sent, cpu in phases:
+                lat_ms = np.array([(t - sent[s]) * 1e-6 for s, t in zip(stamps.tolist(),
+                                                                        arrived_ns.tolist())
+                                   if s in sent])
+                rows.append({'target': target, 'rate_hz': rate, 'sent': len(sent),
+                             'received': lat_ms.size, 'lost': len(sent) - lat_ms.size,
+                             'p50_ms': float(np.percentile(lat_ms, 50)),
+                             'p99_ms': float(np.percentile(lat_ms, 99)),
+                             'cpu_pct': cpu, 'mismatched': mismatched})
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+        tmp.cleanup()
+
+    load = os.getloadavg()
+    print(f'model: {"synthetic 7-CF" if args.model is None else model}  '
+          f'{args.seconds:g} s per row; separate processes, Fast DDS, {os.cpu_count()} cores, '
+          f'load average {load[0]:.2f}; publisher late {source.late} times')
+    print(f'{"target":<11} {"rate_hz":>8} {"sent":>6} {"recv":>6} {"lost":>5} '
+          f'{"p50_ms":>7} {"p99_ms":>7} {"cpu_%core":>9}')
+    for r in rows:
+        flag = '  (CF/ll counts differ)' if r['mismatched'] else ''
+        print(f'{r["target"]:<11} {r["rate_hz"]:>8.0f} {r["sent"]:>6} {r["received"]:>6} '
+              f'{r["lost"]:>5} {r["p50_ms"]:>7.3f} {r["p99_ms"]:>7.3f} '
+              f'{r["cpu_pct"]:>9.1f}{flag}')
+    for rate in args.rates:
+        relay = next(r for r in rows if r['target'] == 'relay' and r['rate_hz'] == rate)
+        rec = next(r for r in rows if r['target'] == 'recognizer' and r['rate_hz'] == rate)
+        print(f'{rate:>6.0f} Hz: recognizer adds {rec["p50_ms"] - relay["p50_ms"]:+.3f} ms '
+              f'at p50, {rec["p99_ms"] - relay["p99_ms"]:+.3f} ms at p99 over the relay '
+              f'(target <= +0.2 ms at p50); lost {rec["lost"]} of {rec["sent"]}; '
+              f'CPU {rec["cpu_pct"]:.1f} % of a core (relay {relay["cpu_pct"]:.1f} %)')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

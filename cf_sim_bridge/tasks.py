@@ -5,7 +5,7 @@ A task file (``cf_sim_bridge/tasks/A.yaml`` is a full example)::
     name: A
     description: free text
     variation:                 # optional; how a seed varies a run (defaults: DEFAULT_VARIATION)
-      corner_jitter_m: [0.03, 0.03, 0.02]
+      force_scale: [0.9, 1.1]
       ...
     waypoints:                 # the first one is the start pose (its move_s is ignored)
       - cf: fs                 # CF expected while holding (checks only; labels come from geometry)
@@ -22,9 +22,47 @@ A task file (``cf_sim_bridge/tasks/A.yaml`` is a full example)::
 
 Planes are ``floor``, ``wall_x``, ``wall_y`` (see ``scene``). Each plane is either at a gap or
 pressed; a waypoint changes only what it names, the rest carries over from the waypoint before
-(the first waypoint must name all three planes). A seed (``realise_task``) draws one run: corner
-position, tilt angles (non-zero ones scaled, so flat stays flat), free-space gaps, move and hold
-durations, contact-force set-points, friction.
+(the first waypoint must name all three planes).
+
+How a seed varies a run (``realise_task``; every number in ``DEFAULT_VARIATION``). The model is
+the paper's: repeated human-guided demonstrations on ONE fixed test stand. So there are two
+kinds of variation:
+
+* Between runs, small: the corner is the same stand re-clamped (at most 0.5 mm per axis), the
+  demonstrator reaches the same poses to about +-10 % of each tilt angle, presses 0.85-1.2 times
+  as hard overall (and +-8 % per waypoint), leaves free-space gaps of 0.8-1.25 times the script's,
+  moves and holds for 0.75-1.35 / 0.8-1.25 times the script's durations, and the friction of
+  the same surfaces differs a little (0.3-0.5).
+* Within each hold, the hand wanders (``Wander``): it never holds still the way a script does.
+  Smooth, deterministic from the seed, a sum of ``wander_terms`` sinusoids per signal with
+  random phases and periods drawn log-uniformly in ``wander_period_s`` (0.7-4 s), their
+  amplitudes adding up to the bound, so the bound is never exceeded:
+
+  - the press force of every pressed plane: +-35 % of its set-point (the set-point moves along
+    the plane's normal by that fraction of F/K; K the controller's stiffness). The force never
+    falls below 65 % of the set-point, so a contact is never lost;
+  - sliding along the pressed planes where the CF allows it: along every world axis whose plane
+    is at a gap (such an axis is tangential to every pressed plane, since the planes are
+    orthogonal), by at most min(30 % of that gap, 15 mm). In 3f-3f nothing slides. Friction
+    makes it stick-slip: the cube follows less than the set-point does;
+  - tilt wobble only where it cannot change the CF, found from the cube's geometry at the
+    nominal pose: free space (any axis, about the cube centre); a vertex on one plane (any
+    axis, about that vertex); an edge on one plane (about the edge); a face on one plane (about
+    the plane's normal); a face on one plane and an edge parallel to its normal on another
+    (ef-2f: about that edge). Never a tilt that would lift a face: the controller's rotational
+    stiffness (100 N m/rad, ``ImpedanceGains``) turns 1 deg into 1.7 N m, well above what a
+    face contact can hold (F times half the side, about 0.5 N m at 15 N), so it would tip the
+    cube. At most 2 deg per axis, less if a vertex near a plane would come within half its
+    height margin, or the wobble would move any vertex by more than 15 % of a gap.
+
+  Together a vertex never comes closer to a plane at a gap than 55 % of that gap. The wander is
+  blended in over the first and out over the last ``wander_blend_s`` (at most 30 % of the hold)
+  with the minimum-jerk profile, so every move starts and ends at rest on the nominal pose and
+  the labels of the moves are those of the scripted path.
+
+This is what makes one run a training set for another: within one run each CF's signals cover
+about the range that another seed gives (the paper's Figure 5: within one CF the signals are
+non-stationary and multimodal).
 
 This module imports no rclpy and no PyBullet.
 """
@@ -46,17 +84,28 @@ class TaskError(CFRecognitionError, ValueError):
     """A task name or task file that cannot be loaded."""
 
 
-#: how a seed varies a run when the task file does not say otherwise
+#: how a seed varies a run when the task file does not say otherwise (see the module docstring)
 DEFAULT_VARIATION: dict[str, object] = {
-    'corner_jitter_m': [0.03, 0.03, 0.02],   # uniform +- per axis around the scene's corner
-    'tilt_scale': [0.75, 1.25],              # factor on each non-zero tilt angle, per waypoint
-    'free_tilt_jitter_deg': 2.0,             # +- on every angle of free-space holds
-    'gap_scale': [0.8, 1.25],                # factor on each gap, per waypoint and plane
+    # -- between runs: repeated demonstrations on one fixed test stand ------------------------
+    # uniform +- per axis around the scene's corner: re-clamping the same stand, not a new one
+    'corner_jitter_m': [0.0005, 0.0005, 0.0005],
+    'tilt_scale': [0.9, 1.1],                # factor on each non-zero tilt angle, per waypoint
+    'free_tilt_jitter_deg': 1.5,             # +- on every angle of a free-space hold's pose
+    'gap_scale': [0.9, 1.1],                 # factor on each gap, per waypoint and plane
     'move_scale': [0.75, 1.35],              # factor on move durations, per waypoint
     'hold_scale': [0.8, 1.25],               # factor on hold durations, per waypoint
-    'force_scale': [0.7, 1.4],               # factor on all force set-points of a run
-    'force_jitter': 0.1,                     # +- fraction per waypoint and plane
-    'friction': [0.25, 0.6],                  # Coulomb coefficient of the cube on the slabs
+    'force_scale': [0.85, 1.2],              # factor on all force set-points of a run
+    'force_jitter': 0.08,                    # +- fraction per waypoint and plane
+    'friction': [0.3, 0.5],                  # Coulomb coefficient: the same surfaces each run
+    # -- within a hold: the hand wanders (smooth, from the seed) -----------------------------
+    'wander_force_fraction': 0.35,           # +- fraction of each pressed plane's force
+    'wander_slide_gap_fraction': 0.3,        # slide at most this fraction of a free plane's gap
+    'wander_slide_max_m': 0.015,             # ... and at most this far
+    'wander_tilt_deg': 2.0,                  # +- per allowed axis (only where the CF survives)
+    'wander_tilt_gap_fraction': 0.15,        # a wobble moves a vertex by <= this share of a gap
+    'wander_period_s': [0.7, 4.0],           # periods of the sinusoids, log-uniform
+    'wander_terms': 3,                       # sinusoids per wandering signal
+    'wander_blend_s': 0.6,                   # blend in/out (minimum jerk), <= 30 % of the hold
 }
 
 _WAYPOINT_KEYS = {'cf', 'gap_m', 'press_n', 'tilt_deg', 'move_s', 'hold_s'}
@@ -171,10 +220,113 @@ def _plane_values(values, where: str, key: str, minimum: float) -> dict[str, flo
 
 # -- one run drawn from a seed ----------------------------------------------------------------
 
+def _min_jerk(x: float) -> float:
+    """The minimum-jerk profile 10x^3 - 15x^4 + 6x^5 on [0, 1] (0 and 1 with zero slope and
+    curvature at both ends)."""
+    return x * x * x * (10.0 - 15.0 * x + 6.0 * x * x)
+
+
+@dataclass(frozen=True)
+class Wander:
+    """The hand's wandering during one hold: offsets added to the segment's nominal pose.
+
+    Over [t_start_s, t_end_s] (the hold), blended in and out over ``blend_s`` with the
+    minimum-jerk profile b(t), the set-point is
+
+        position(t) = p0 + b(t) d(t) + (R_w(t) r - r)      r = p0 - pivot (the lever, (3,))
+        R(t)        = R_w(t) R0                            R_w the rotation vector b(t) w(t)
+
+    with d_i(t) = sum_j a_ij sin(omega_ij tau + phi_ij) per world axis i and w(t) = sum_j u_j
+    sin(omega_j tau + phi_j) (u_j (3,) an allowed axis times its amplitude), tau = t -
+    t_start_s. Turning about the pivot keeps the contact features where they are.
+    Bounds (what ``realise_task`` guaranteed when drawing the terms): ``position_bound_m`` (3,)
+    per axis, ``tilt_bound_rad`` per allowed axis, ``tilt_axes`` the allowed unit axes (k, 3).
+    """
+
+    t_start_s: float
+    t_end_s: float
+    blend_s: float
+    position_m: tuple[float, float, float]
+    quaternion_xyzw: tuple[float, float, float, float]
+    pivot_lever_m: tuple[float, float, float]
+    x_terms: tuple[tuple[float, float, float], ...]      # (amplitude m, omega rad/s, phase rad)
+    y_terms: tuple[tuple[float, float, float], ...]
+    z_terms: tuple[tuple[float, float, float], ...]
+    rotation_terms: tuple[tuple[float, float, float, float, float], ...]   # (ux, uy, uz, om, ph)
+    position_bound_m: tuple[float, float, float]
+    tilt_bound_rad: float
+    tilt_axes: tuple[tuple[float, float, float], ...]
+
+    def blend(self, t_s: float) -> float:
+        """b(t) in [0, 1]: 0 outside the hold, 1 away from its ends."""
+        tau_in = t_s - self.t_start_s
+        tau_out = self.t_end_s - t_s
+        if tau_in <= 0.0 or tau_out <= 0.0:
+            return 0.0
+        b = 1.0
+        if tau_in < self.blend_s:
+            b = _min_jerk(tau_in / self.blend_s)
+        if tau_out < self.blend_s:
+            b *= _min_jerk(tau_out / self.blend_s)
+        return b
+
+    def pose(self, t_s: float) -> tuple[tuple, tuple]:
+        """Set-point position (3,) and quaternion (x, y, z, w) at t_s (plain floats, no numpy)."""
+        b = self.blend(t_s)
+        if b == 0.0:
+            return self.position_m, self.quaternion_xyzw
+        tau = t_s - self.t_start_s
+        sin = math.sin
+        dx = dy = dz = 0.0
+        for a, om, ph in self.x_terms:
+            dx += a * sin(om * tau + ph)
+        for a, om, ph in self.y_terms:
+            dy += a * sin(om * tau + ph)
+        for a, om, ph in self.z_terms:
+            dz += a * sin(om * tau + ph)
+        px, py, pz = self.position_m
+        px += b * dx
+        py += b * dy
+        pz += b * dz
+        if not self.rotation_terms:
+            return (px, py, pz), self.quaternion_xyzw
+        wx = wy = wz = 0.0
+        for ux, uy, uz, om, ph in self.rotation_terms:
+            s = sin(om * tau + ph)
+            wx += ux * s
+            wy += uy * s
+            wz += uz * s
+        wx *= b
+        wy *= b
+        wz *= b
+        angle = math.sqrt(wx * wx + wy * wy + wz * wz)
+        if angle < 1e-12:
+            return (px, py, pz), self.quaternion_xyzw
+        f = sin(0.5 * angle) / angle
+        qx, qy, qz, qw = wx * f, wy * f, wz * f, math.cos(0.5 * angle)
+        # the lever turned by q: r' = r + qw t + q_v x t with t = 2 q_v x r
+        rx, ry, rz = self.pivot_lever_m
+        tx = 2.0 * (qy * rz - qz * ry)
+        ty = 2.0 * (qz * rx - qx * rz)
+        tz = 2.0 * (qx * ry - qy * rx)
+        px += qw * tx + (qy * tz - qz * ty)
+        py += qw * ty + (qz * tx - qx * tz)
+        pz += qw * tz + (qx * ty - qy * tx)
+        # q_w * q0 (the wobble turns the nominal orientation in the world frame)
+        x0, y0, z0, w0 = self.quaternion_xyzw
+        quat = (qw * x0 + qx * w0 + qy * z0 - qz * y0,
+                qw * y0 - qx * z0 + qy * w0 + qz * x0,
+                qw * z0 + qx * y0 - qy * x0 + qz * w0,
+                qw * w0 - qx * x0 - qy * y0 - qz * z0)
+        return (px, py, pz), quat
+
+
 @dataclass(frozen=True)
 class Segment:
     """Move from the previous pose to (position_m, quaternion_xyzw) over [t_start_s, t_reach_s],
-    then hold it until t_end_s. ``cf`` is the CF expected while holding (None for via points)."""
+    then hold it until t_end_s. ``cf`` is the CF expected while holding (None for via points).
+    ``position_m``/``quaternion_xyzw`` are the nominal pose; during the hold ``wander`` (None for
+    via points) moves the set-point around it."""
 
     t_start_s: float
     t_reach_s: float
@@ -182,7 +334,9 @@ class Segment:
     position_m: tuple[float, float, float]
     quaternion_xyzw: tuple[float, float, float, float]
     cf: str | None
-    force_n: tuple[float, float, float]     # commanded normal force per plane (0 = at a gap)
+    force_n: tuple[float, float, float]     # nominal normal force per plane (0 = at a gap)
+    gap_m: tuple[float, float, float] = (0.0, 0.0, 0.0)   # nominal clearance per plane (0 = pressed)
+    wander: Wander | None = None
 
 
 @dataclass
@@ -199,7 +353,10 @@ class Plan:
         return self.segments[-1].t_end_s
 
     def setpoint(self, t_s: float) -> tuple[tuple, tuple, Segment]:
-        """Set-point position (3,), quaternion (4,) and current segment at time t_s."""
+        """Set-point position (3,), quaternion (4,) and current segment at time t_s.
+
+        Cheap (called at the control rate): a segment lookup that starts from the last one, the
+        minimum-jerk move, or the hold's wander (a few math.sin calls, no numpy)."""
         segs = self.segments
         k = self._index
         if not segs[k].t_start_s <= t_s < segs[k].t_end_s:
@@ -209,10 +366,13 @@ class Plan:
             self._index = k
         seg = segs[k]
         if k == 0 or t_s >= seg.t_reach_s:
-            return seg.position_m, seg.quaternion_xyzw, seg
+            if seg.wander is None:
+                return seg.position_m, seg.quaternion_xyzw, seg
+            pos, quat = seg.wander.pose(t_s)
+            return pos, quat, seg
         prev = segs[k - 1]
         tau = (t_s - seg.t_start_s) / (seg.t_reach_s - seg.t_start_s)
-        s = tau * tau * tau * (10.0 - 15.0 * tau + 6.0 * tau * tau)     # minimum jerk
+        s = _min_jerk(tau)
         p0, p1 = prev.position_m, seg.position_m
         pos = (p0[0] + s * (p1[0] - p0[0]), p0[1] + s * (p1[1] - p0[1]),
                p0[2] + s * (p1[2] - p0[2]))
@@ -249,14 +409,138 @@ def _uniform(rng: np.random.Generator, bounds) -> float:
     return float(rng.uniform(lo, hi))
 
 
+# vertex signs of a unit cube (8, 3), as in the labeller
+_VERTEX_SIGNS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)],
+                         dtype=float)
+#: vertices within this depth of a plane's deepest one form its contact feature (1, 2 or 4)
+FEATURE_TOLERANCE_M = 1.0e-4
+
+
+def contact_features(vertices: np.ndarray, corner, pressed: list[int]
+                     ) -> dict[int, tuple[np.ndarray, float]]:
+    """Per pressed plane index: (indices of the vertices of its contact feature, height margin
+    in m = how far the next vertex is from that feature along the plane's normal).
+
+    vertices (8, 3) of the cube at a nominal set-point pose; corner (3,) a point of every plane.
+    """
+    out = {}
+    for k in pressed:
+        depth = (vertices - np.asarray(corner)) @ PLANE_NORMALS[k]             # (8,)
+        touching = np.flatnonzero(depth < depth.min() + FEATURE_TOLERANCE_M)
+        others = np.delete(depth, touching)
+        out[k] = (touching, float(others.min() - depth.min()) if others.size else math.inf)
+    return out
+
+
+def wobble_axes(vertices: np.ndarray, centre: np.ndarray, corner, pressed: list[int]
+                ) -> tuple[np.ndarray, np.ndarray, float]:
+    """The rotations that keep every contact feature of the pressed planes in place.
+
+    Returns (axes (k, 3) unit vectors in the world frame, k = 0 when none is safe; pivot (3,),
+    the point they turn about; height margin in m of the features, inf when turning cannot
+    change a vertex's height over a pressed plane). Cases, from the geometry alone (the task's
+    cf names are not used): nothing pressed - any axis about the centre; a vertex on one
+    plane - any axis about the vertex; an edge on one plane - about the edge; a face on one
+    plane - about its normal; a face on one plane and an edge parallel to that normal on
+    another (ef-2f) - about the edge; anything else (2f-2f, 3f-3f, ...) - none.
+    """
+    none = (np.zeros((0, 3)), centre, 0.0)
+    if not pressed:
+        return np.eye(3), centre, math.inf
+    feats = contact_features(vertices, corner, pressed)
+    if len(pressed) == 1:
+        k = pressed[0]
+        touching, margin = feats[k]
+        if touching.size == 1:
+            return np.eye(3), vertices[touching[0]], margin
+        if touching.size == 2:
+            edge = vertices[touching[1]] - vertices[touching[0]]
+            return (edge / np.linalg.norm(edge))[None, :], vertices[touching].mean(axis=0), margin
+        if touching.size == 4:
+            return PLANE_NORMALS[k][None, :], centre, math.inf
+        return none
+    if len(pressed) == 2:
+        counts = {k: feats[k][0].size for k in pressed}
+        faces = [k for k in pressed if counts[k] == 4]
+        edges = [k for k in pressed if counts[k] == 2]
+        if len(faces) == 1 and len(edges) == 1:
+            face, edge_plane = faces[0], edges[0]
+            touching, margin = feats[edge_plane]
+            edge = vertices[touching[1]] - vertices[touching[0]]
+            edge = edge / np.linalg.norm(edge)
+            if abs(float(edge @ PLANE_NORMALS[face])) > 0.9999:
+                return PLANE_NORMALS[face][None, :], vertices[touching].mean(axis=0), margin
+    return none
+
+
+def _sinusoids(rng: np.random.Generator, amplitude: float, n_terms: int, period_s) -> list:
+    """n_terms (amplitude, omega, phase) whose amplitudes add up to ``amplitude``: random
+    weights, periods log-uniform in period_s, phases uniform."""
+    if amplitude <= 0.0 or n_terms <= 0:
+        return []
+    weights = rng.uniform(0.5, 1.0, n_terms)
+    weights = weights / weights.sum()
+    lo, hi = (math.log(float(p)) for p in period_s)
+    periods = np.exp(rng.uniform(lo, hi, n_terms))
+    phases = rng.uniform(0.0, 2.0 * math.pi, n_terms)
+    return [(float(amplitude * w), float(2.0 * math.pi / p), float(ph))
+            for w, p, ph in zip(weights, periods, phases)]
+
+
+def _draw_wander(rng: np.random.Generator, var: dict, t_start_s: float, t_end_s: float,
+                 centre: np.ndarray, rot: np.ndarray, corner: np.ndarray, half_side_m: float,
+                 force_n: list[float], gap_m: list[float], pressed: list[int],
+                 stiffness_n_per_m: float) -> Wander:
+    """The wander of one hold (see the module docstring for the bounds)."""
+    n_terms = int(var['wander_terms'])
+    period_s = var['wander_period_s']
+    vertices = centre + (half_side_m * _VERTEX_SIGNS) @ rot.T                  # (8, 3)
+    axes, pivot, margin_m = wobble_axes(vertices, centre, corner, pressed)
+    gaps = [gap_m[k] for k in range(3) if k not in pressed]
+    tilt = math.radians(float(var['wander_tilt_deg']))
+    if axes.shape[0]:
+        lever = float(np.linalg.norm(vertices - pivot, axis=1).max())   # farthest vertex
+        # |w| <= sqrt(k) * per-axis bound moves a vertex by at most lever |w|
+        reach = lever * math.sqrt(axes.shape[0])
+        if math.isfinite(margin_m):
+            tilt = min(tilt, 0.5 * margin_m / reach)
+        if gaps:
+            tilt = min(tilt, float(var['wander_tilt_gap_fraction']) * min(gaps) / reach)
+    else:
+        tilt = 0.0
+    bound = [0.0, 0.0, 0.0]
+    for k in range(3):
+        axis = int(np.flatnonzero(PLANE_NORMALS[k])[0])
+        if k in pressed:
+            bound[axis] = float(var['wander_force_fraction']) * force_n[k] / stiffness_n_per_m
+        else:
+            bound[axis] = min(float(var['wander_slide_gap_fraction']) * gap_m[k],
+                              float(var['wander_slide_max_m']))
+    terms = [tuple(_sinusoids(rng, bound[i], n_terms, period_s)) for i in range(3)]
+    rotation_terms = []
+    for u in axes if tilt > 0.0 else ():
+        for a, om, ph in _sinusoids(rng, tilt, n_terms, period_s):
+            rotation_terms.append((float(a * u[0]), float(a * u[1]), float(a * u[2]), om, ph))
+    hold = t_end_s - t_start_s
+    return Wander(
+        t_start_s, t_end_s, min(float(var['wander_blend_s']), 0.3 * hold),
+        tuple(float(v) for v in centre), quaternion_from_matrix(rot),
+        tuple(float(v) for v in centre - pivot), terms[0], terms[1], terms[2],
+        tuple(rotation_terms), tuple(bound), tilt if rotation_terms else 0.0,
+        tuple(tuple(float(v) for v in u) for u in axes) if rotation_terms else ())
+
+
 def realise_task(task: Task, rng: np.random.Generator, corner_m, cube_side_m: float,
                  stiffness_n_per_m: float) -> Plan:
     """Draw one run of ``task``: a Plan of cube-centre set-points in the world frame.
 
     ``corner_m`` (3,) is the nominal corner; a pressed plane's set-point lies F/K beyond it
-    (K = ``stiffness_n_per_m``, the controller's translational stiffness).
+    (K = ``stiffness_n_per_m``, the controller's translational stiffness). The holds' wander is
+    drawn from its own generator (seeded from ``rng`` first), so the between-run draws do not
+    depend on the wander settings.
     """
     var = {**DEFAULT_VARIATION, **task.variation}
+    wander_rng = np.random.default_rng(int(rng.integers(0, 2**63)))
     jitter = np.asarray(var['corner_jitter_m'], dtype=float)
     corner = np.asarray(corner_m, dtype=float) + rng.uniform(-1.0, 1.0, 3) * jitter
     friction = _uniform(rng, var['friction'])
@@ -283,18 +567,26 @@ def realise_task(task: Task, rng: np.random.Generator, corner_m, cube_side_m: fl
         # support extent of the cube along each world axis: half side times row sums of |R|
         extent = half * np.abs(rot).sum(axis=1)
         centre = np.empty(3)
-        force = []
+        force, gaps, pressed = [], [], []
         for k, plane in enumerate(PLANE_NAMES):
             kind, value = state[plane]
             offset = value if kind == 'gap' else -value / stiffness_n_per_m
             force.append(value if kind == 'press' else 0.0)
+            gaps.append(value if kind == 'gap' else 0.0)
+            if kind == 'press':
+                pressed.append(k)
             axis = int(np.flatnonzero(PLANE_NORMALS[k])[0])
             sign = PLANE_NORMALS[k][axis]
             centre[axis] = corner[axis] + sign * (extent[axis] + offset)
         move = 0.0 if i == 0 else w.move_s * _uniform(rng, var['move_scale'])
         hold = w.hold_s * _uniform(rng, var['hold_scale'])
-        segments.append(Segment(t, t + move, t + move + hold, tuple(float(v) for v in centre),
+        t_reach, t_end = t + move, t + move + hold
+        wander = None
+        if hold > 0:
+            wander = _draw_wander(wander_rng, var, t_reach, t_end, centre, rot, corner, half,
+                                  force, gaps, pressed, stiffness_n_per_m)
+        segments.append(Segment(t, t_reach, t_end, tuple(float(v) for v in centre),
                                 quaternion_from_matrix(rot), w.cf if hold > 0 else None,
-                                tuple(force)))
-        t += move + hold
+                                tuple(force), tuple(gaps), wander))
+        t = t_end
     return Plan(tuple(float(v) for v in corner), friction, tuple(segments))

@@ -335,7 +335,7 @@ class Segment:
     quaternion_xyzw: tuple[float, float, float, float]
     cf: str | None
     force_n: tuple[float, float, float]     # nominal normal force per plane (0 = at a gap)
-    gap_m: tuple[float, float, float] = (0.0, 0.0, 0.0)   # nominal clearance per plane (0 = pressed)
+    gap_m: tuple[float, float, float] = (0.0, 0.0, 0.0)   # nominal clearance (0 = pressed)
     wander: Wander | None = None
 
 

@@ -29,7 +29,8 @@ from std_msgs.msg import String  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
 from cf_recognition import model_io  # noqa: E402
-from cf_recognition.classifier import CFClassifier  # noqa: E402
+from cf_recognition.classifier import UNKNOWN, CFClassifier  # noqa: E402
+from cf_recognition.errors import CFRecognitionError  # noqa: E402
 from cf_recognition.features import FeatureExtractor  # noqa: E402
 from cf_recognition.recognizer_node import (PARAMETER_DEFAULTS, PARAMETERS,  # noqa: E402
                                             RecognizerNode)
@@ -80,12 +81,14 @@ def synthetic_stream(labels: tuple[str, ...], n_per_segment: int, n_segments: in
     return Stream(np.vstack(w), np.vstack(p), np.vstack(q), np.array(lab))
 
 
-def fit_and_save(path: Path, labels: tuple[str, ...], seed: int) -> Path:
+def fit_and_save(path: Path, labels: tuple[str, ...], seed: int,
+                 rejection_quantile: float | None = None) -> Path:
     """Fit a CFClassifier on synthetic data and save it (the way the trainer does)."""
     train = synthetic_stream(labels, 120, 2 * len(labels), seed)
     extractor = FeatureExtractor.fitted(train.quaternion)
     features = extractor.transform(train.wrench, train.position, train.quaternion)
-    classifier = CFClassifier(n_components=2, random_state=seed).fit(features, train.labels)
+    classifier = CFClassifier(n_components=2, random_state=seed,
+                              rejection_quantile=rejection_quantile).fit(features, train.labels)
     model_io.save_model(model_io.CFModel(classifier=classifier, extractor=extractor,
                                          metadata={'source': 'test_recognizer_node',
                                                    'seed': seed}), path)
@@ -409,6 +412,27 @@ def test_hmm_smoothing_follows_the_offline_filter(harness, models, stream_a):
     assert peer.feed(stream_a, range(len(stream_a))) == expected
     posterior = np.array([list(labelled_values_to_dict(m).values()) for m in peer.posteriors])
     np.testing.assert_allclose(posterior, np.exp(log_post), rtol=1e-5, atol=1e-6)
+
+
+def test_unknown_rejection_follows_the_classifier(harness, models, stream_a, tmp_path):
+    path = fit_and_save(tmp_path / 'reject.npz', LABELS_A, seed=3, rejection_quantile=0.01)
+    # The stream plus samples no CF explains (a 60 N push sideways).
+    odd = Stream(stream_a.wrench.copy(), stream_a.position, stream_a.quaternion,
+                 stream_a.labels)
+    odd.wrench[::7, 0] += 60.0
+    model = model_io.load_model(path)
+    features = model.extractor.transform(odd.wrench, odd.position, odd.quaternion)
+    expected = list(model.classifier.predict(features, reject_unknown=True))
+    assert expected.count(UNKNOWN) >= len(odd) // 7
+    peer = harness(path, reject_unknown=True)
+    assert peer.feed(odd, range(len(odd))) == expected
+
+
+def test_unknown_rejection_needs_a_model_with_thresholds(rclpy_context, models):
+    with pytest.raises(CFRecognitionError, match='rejection thresholds'):
+        RecognizerNode(context=rclpy_context, parameter_overrides=[
+            Parameter('model_path', value=str(models['a'])),
+            Parameter('reject_unknown', value=True)])
 
 
 # --------------------------------------------------------------------------- cross-process

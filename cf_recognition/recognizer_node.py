@@ -45,7 +45,7 @@ from std_srvs.srv import Trigger
 
 from cf_recognition import model_io
 from cf_recognition.classifier import UNKNOWN
-from cf_recognition.errors import CFRecognitionError, ModelFileError
+from cf_recognition.errors import CFRecognitionError, FeatureError, ModelFileError
 from cf_recognition.pairing import (POSE, REJECT_BACKWARDS, REJECT_REPEATED, STREAMS, WRENCH,
                                     StampPairer)
 from cf_recognition.ros_convert import (INVALID_FRAME_ID, INVALID_NON_FINITE,
@@ -58,8 +58,11 @@ NODE_NAME = 'recognizer'
 WRENCH_TOPIC = 'fri/wrench'
 POSE_TOPIC = 'fri/pose'
 SMOOTHING_CHOICES = ('none', 'hmm')
+#: a paired sample whose scores are NaN, or -inf for every CF (finite inputs far outside
+#: every model) while rejection is off: the winner would be arbitrary, so it is dropped
+INVALID_SCORE = 'non_finite_score'
 INVALID_REASONS = (INVALID_NON_FINITE, INVALID_ZERO_QUATERNION, INVALID_UNNORMALISED_QUATERNION,
-                   INVALID_FRAME_ID, REJECT_BACKWARDS, REJECT_REPEATED)
+                   INVALID_FRAME_ID, REJECT_BACKWARDS, REJECT_REPEATED, INVALID_SCORE)
 #: per-sample processing times kept for the latency percentiles
 LATENCY_WINDOW = 4096
 
@@ -302,7 +305,7 @@ class RecognizerNode(Node):
                 self._next_row[WRENCH] = (row + 1) % self._ring
             return
         self._next_row[WRENCH] = (row + 1) % self._ring
-        self._recognize(pair.wrench, pair.pose, start_ns)
+        self._recognize(WRENCH, pair.wrench, pair.pose, start_ns)
 
     def _on_pose(self, msg: PoseStamped) -> None:
         start_ns = time.perf_counter_ns()
@@ -322,17 +325,30 @@ class RecognizerNode(Node):
                 self._next_row[POSE] = (row + 1) % self._ring
             return
         self._next_row[POSE] = (row + 1) % self._ring
-        self._recognize(pair.wrench, pair.pose, start_ns)
+        self._recognize(POSE, pair.wrench, pair.pose, start_ns)
 
-    def _recognize(self, wrench_entry: tuple[int, Any], pose_row: int, start_ns: int) -> None:
+    def _recognize(self, stream: int, wrench_entry: tuple[int, Any], pose_row: int,
+                   start_ns: int) -> None:
         engine = self._engine  # one read: a reload swaps the whole engine between samples
         wrench_row, stamp = wrench_entry
-        features = engine.transform_one(self._wrench_rows[wrench_row],
-                                        self._position_views[pose_row],
-                                        self._quaternion_views[pose_row])
-        log_likelihood = engine.log_likelihoods_one(features)
+        try:
+            features = engine.transform_one(self._wrench_rows[wrench_row],
+                                            self._position_views[pose_row],
+                                            self._quaternion_views[pose_row])
+            log_likelihood = engine.log_likelihoods_one(features)
+        except FeatureError:
+            self._reject(stream, INVALID_SCORE)
+            return
+        ll = log_likelihood.tolist()
+        top = max(ll)
+        unknown = engine.is_unknown is not None and engine.is_unknown(log_likelihood)[0]
+        if top - top != 0.0 and not (unknown and top == -math.inf):
+            # NaN, or no CF gives the sample any likelihood and rejection is off: the
+            # winner would be arbitrary. (Finite inputs far outside every model.)
+            self._reject(stream, INVALID_SCORE)
+            return
         if engine.smoother is None:
-            log_post = [a + b for a, b in zip(log_likelihood.tolist(), engine.log_prior)]
+            log_post = [a + b for a, b in zip(ll, engine.log_prior)]
         else:
             stamp_ns = stamp.sec * 1_000_000_000 + stamp.nanosec
             elapsed_s = (None if engine.last_stamp_ns is None
@@ -340,18 +356,18 @@ class RecognizerNode(Node):
             engine.last_stamp_ns = stamp_ns
             log_post = engine.smoother.update(log_likelihood, elapsed_s=elapsed_s).tolist()
         best = max(log_post)
-        if engine.is_unknown is not None and engine.is_unknown(log_likelihood)[0]:
-            label = UNKNOWN
-        else:
-            label = engine.labels[log_post.index(best)]
+        label = UNKNOWN if unknown else engine.labels[log_post.index(best)]
         self._cf_msg.data = label
         self._cf_pub.publish(self._cf_msg)
         if self._publish_values:
-            self._ll_pub.publish(engine.log_likelihood_msg.fill(stamp, log_likelihood.tolist()))
-            exp = [math.exp(v - best) for v in log_post]
-            total = sum(exp)
-            self._posterior_pub.publish(engine.posterior_msg.fill(stamp,
-                                                                  [v / total for v in exp]))
+            self._ll_pub.publish(engine.log_likelihood_msg.fill(stamp, ll))
+            if best == -math.inf:
+                posterior = [math.nan] * len(log_post)
+            else:
+                exp = [math.exp(v - best) for v in log_post]
+                total = sum(exp)
+                posterior = [v / total for v in exp]
+            self._posterior_pub.publish(engine.posterior_msg.fill(stamp, posterior))
         self.current_cf = label
         self.processed += 1
         self._latency_ns[self._latency_count % LATENCY_WINDOW] = (time.perf_counter_ns()

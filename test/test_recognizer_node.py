@@ -283,6 +283,7 @@ def test_bad_messages_are_counted_and_the_node_keeps_going(harness, models, stre
         dict(quaternion=[0.0, 0.0, 0.0, 0.0]),                 # zero_quaternion
         dict(quaternion=[0.0, 0.0, 0.0, 1.2]),                 # unnormalised_quaternion
         dict(wrench_frame='world'),                            # unexpected_frame_id
+        dict(position=[1e200, 0.0, 0.0]),                      # finite, but NaN scores
     ]
     # Paced (a burst of best-effort messages may lose some in transit, which is not the
     # point here): each bad message is counted before the next goes out.
@@ -291,7 +292,10 @@ def test_bad_messages_are_counted_and_the_node_keeps_going(harness, models, stre
         assert peer.spin_until(lambda: peer.node.invalid_total() == k + 1), broken
     peer.send(stamp - PERIOD_NS, stream_a, 0)                  # both streams go backwards
     assert peer.spin_until(lambda: peer.node.invalid_total() == len(bad) + 2)
-    counts = peer.node.invalid
+    counts = {reason: list(c) for reason, c in peer.node.invalid.items()}
+    # Per reason, per stream (wrench, pose). A bad score is charged to whichever message
+    # completed the pair (the executor may take the wrench first).
+    assert sum(counts.pop('non_finite_score')) == 1
     assert counts == {'non_finite': [1, 1], 'zero_quaternion': [0, 1],
                       'unnormalised_quaternion': [0, 1], 'unexpected_frame_id': [1, 0],
                       'stamp_backwards': [1, 1], 'stamp_repeated': [0, 0]}
@@ -300,7 +304,7 @@ def test_bad_messages_are_counted_and_the_node_keeps_going(harness, models, stre
     assert [peer.cfs[0]] + cfs == list(predicted[:40])
     diag = peer.latest_diagnostics(lambda s: any(kv.key == 'processed' and kv.value == '40'
                                                  for kv in s.values))
-    assert diag['invalid'] == '7'
+    assert diag['invalid'] == '8' and diag['invalid_non_finite_score'] == '1'
     assert diag['invalid_non_finite'] == '2' and diag['invalid_stamp_backwards'] == '2'
     assert diag['invalid_unexpected_frame_id'] == '1'
     # Unpaired partners of the dropped messages (the good halves) are counted as such.

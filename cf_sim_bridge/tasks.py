@@ -30,13 +30,13 @@ kinds of variation:
 
 * Between runs, small: the corner is the same stand re-clamped (at most 0.5 mm per axis), the
   demonstrator reaches the same poses to about +-10 % of each tilt angle, presses 0.85-1.2 times
-  as hard overall (and +-8 % per waypoint), leaves free-space gaps of 0.8-1.25 times the script's,
-  moves and holds for 0.75-1.35 / 0.8-1.25 times the script's durations, and the friction of
-  the same surfaces differs a little (0.3-0.5).
+  as hard overall (and +-8 % per waypoint), leaves gaps of 0.9-1.1 times the script's (aims
+  at the same spots), moves and holds for 0.75-1.35 / 0.8-1.25 times the script's durations,
+  and the friction of the same surfaces differs a little (0.3-0.5).
 * Within each hold, the hand wanders (``Wander``): it never holds still the way a script does.
   Smooth, deterministic from the seed, a sum of ``wander_terms`` sinusoids per signal with
-  random phases and periods drawn log-uniformly in ``wander_period_s`` (0.7-4 s), their
-  amplitudes adding up to the bound, so the bound is never exceeded:
+  random phases and periods drawn log-uniformly in ``wander_period_s`` (0.4-3 s), scaled so
+  that each hold's wander peaks at (99.9 % of) its bound, never beyond:
 
   - the press force of every pressed plane: +-35 % of its set-point (the set-point moves along
     the plane's normal by that fraction of F/K; K the controller's stiffness). The force never
@@ -46,15 +46,17 @@ kinds of variation:
     orthogonal), by at most min(30 % of that gap, 15 mm). In 3f-3f nothing slides. Friction
     makes it stick-slip: the cube follows less than the set-point does;
   - tilt wobble only where it cannot change the CF, found from the cube's geometry at the
-    nominal pose: free space (any axis, about the cube centre); a vertex on one plane (any
-    axis, about that vertex); an edge on one plane (about the edge); a face on one plane (about
-    the plane's normal); a face on one plane and an edge parallel to its normal on another
-    (ef-2f: about that edge). Never a tilt that would lift a face: the controller's rotational
-    stiffness (100 N m/rad, ``ImpedanceGains``) turns 1 deg into 1.7 N m, well above what a
-    face contact can hold (F times half the side, about 0.5 N m at 15 N), so it would tip the
-    cube. At most 2 deg per axis, less if a vertex near a plane would come within half its
-    height margin, or the wobble would move any vertex by more than 15 % of a gap.
+    nominal pose: free space (any axis, about the cube centre); a vertex on one plane (the two
+    axes in the plane, about that vertex); an edge on one plane (about the edge); a face on
+    one plane (about the plane's normal); a face on one plane and an edge parallel to its
+    normal on another (ef-2f: about that edge). Never a tilt that would lift a face: the
+    controller's rotational stiffness (100 N m/rad, ``ImpedanceGains``) turns 1 deg into
+    1.7 N m, well above what a face contact can hold (F times half the side, about 0.5 N m at
+    15 N), so it would tip the cube. At most 2 deg per axis, less if a vertex near a plane
+    would come within half its height margin, or the wobble would move any vertex by more
+    than 15 % of a gap.
 
+  Holds shorter than ``wander_full_hold_s`` (2 s) wander proportionally less (a brief touch).
   Together a vertex never comes closer to a plane at a gap than 55 % of that gap. The wander is
   blended in over the first and out over the last ``wander_blend_s`` (at most 30 % of the hold)
   with the minimum-jerk profile, so every move starts and ends at rest on the nominal pose and
@@ -103,9 +105,16 @@ DEFAULT_VARIATION: dict[str, object] = {
     'wander_slide_max_m': 0.015,             # ... and at most this far
     'wander_tilt_deg': 2.0,                  # +- per allowed axis (only where the CF survives)
     'wander_tilt_gap_fraction': 0.15,        # a wobble moves a vertex by <= this share of a gap
-    'wander_period_s': [0.7, 4.0],           # periods of the sinusoids, log-uniform
-    'wander_terms': 3,                       # sinusoids per wandering signal
+    # periods of the sinusoids, log-uniform, and how many per signal. Measured (train A seed 1,
+    # 5, 6; validate on seeds 3, 4, 5, 6): 3 terms of 0.7-4 s left v-f at 36-67 % CSR: one 3-s
+    # hold then traces too thin a curve through v-f's pose (slide x, y and tilt coupled by the
+    # pinned vertex); 5 terms of 0.4-3 s give 92-99 % (a hand's tremor-to-drift band)
+    'wander_period_s': [0.4, 3.0],
+    'wander_terms': 5,
     'wander_blend_s': 0.6,                   # blend in/out (minimum jerk), <= 30 % of the hold
+    # a hold shorter than this is a brief touch: every bound above shrinks by hold / this (a
+    # full wander ramped in within 0.2 s shook a 1-s v-f hold of task 'short' off its vertex)
+    'wander_full_hold_s': 2.0,
 }
 
 _WAYPOINT_KEYS = {'cf', 'gap_m', 'press_n', 'tilt_deg', 'move_s', 'hold_s'}
@@ -440,9 +449,9 @@ def wobble_axes(vertices: np.ndarray, centre: np.ndarray, corner, pressed: list[
     the point they turn about; height margin in m of the features, inf when turning cannot
     change a vertex's height over a pressed plane). Cases, from the geometry alone (the task's
     cf names are not used): nothing pressed - any axis about the centre; a vertex on one
-    plane - any axis about the vertex; an edge on one plane - about the edge; a face on one
-    plane - about its normal; a face on one plane and an edge parallel to that normal on
-    another (ef-2f) - about the edge; anything else (2f-2f, 3f-3f, ...) - none.
+    plane - the two axes in the plane, about the vertex; an edge on one plane - about the
+    edge; a face on one plane - about its normal; a face on one plane and an edge parallel
+    to that normal on another (ef-2f) - about the edge; anything else (2f-2f, 3f-3f, ...) - none.
     """
     none = (np.zeros((0, 3)), centre, 0.0)
     if not pressed:
@@ -452,7 +461,10 @@ def wobble_axes(vertices: np.ndarray, centre: np.ndarray, corner, pressed: list[
         k = pressed[0]
         touching, margin = feats[k]
         if touching.size == 1:
-            return np.eye(3), vertices[touching[0]], margin
+            # tilting about the two axes in the plane (turning about its normal adds nothing
+            # the other runs need, and one dimension less is far better covered by one hold)
+            tangential = np.eye(3)[np.abs(PLANE_NORMALS[k]) < 0.5]
+            return tangential, vertices[touching[0]], margin
         if touching.size == 2:
             edge = vertices[touching[1]] - vertices[touching[0]]
             return (edge / np.linalg.norm(edge))[None, :], vertices[touching].mean(axis=0), margin
@@ -473,18 +485,29 @@ def wobble_axes(vertices: np.ndarray, centre: np.ndarray, corner, pressed: list[
     return none
 
 
-def _sinusoids(rng: np.random.Generator, amplitude: float, n_terms: int, period_s) -> list:
-    """n_terms (amplitude, omega, phase) whose amplitudes add up to ``amplitude``: random
-    weights, periods log-uniform in period_s, phases uniform."""
-    if amplitude <= 0.0 or n_terms <= 0:
-        return []
+def _sinusoids(rng: np.random.Generator, n_terms: int, period_s) -> list:
+    """n_terms (unit amplitude share, omega rad/s, phase rad): random weights adding up to 1,
+    periods log-uniform in period_s, phases uniform."""
     weights = rng.uniform(0.5, 1.0, n_terms)
     weights = weights / weights.sum()
     lo, hi = (math.log(float(p)) for p in period_s)
     periods = np.exp(rng.uniform(lo, hi, n_terms))
     phases = rng.uniform(0.0, 2.0 * math.pi, n_terms)
-    return [(float(amplitude * w), float(2.0 * math.pi / p), float(ph))
+    return [(float(w), float(2.0 * math.pi / p), float(ph))
             for w, p, ph in zip(weights, periods, phases)]
+
+
+def _scaled_to_peak(terms: list, bound: float, tau_s: np.ndarray, blend: np.ndarray) -> list:
+    """The terms scaled so that max |b(t) sum(...)| over the hold's grid tau_s (2 ms steps) is
+    99.9 % of ``bound``: every hold reaches its bound whatever the phases, and between grid
+    points a sum of periods >= 0.5 s overshoots the grid's peak by < 1e-4 of it."""
+    if bound <= 0.0 or not terms:
+        return []
+    a, om, ph = (np.array(v) for v in zip(*terms))
+    signal = blend * (np.sin(np.outer(tau_s, om) + ph) @ a)
+    peak = float(np.abs(signal).max())
+    scale = 0.999 * bound / peak if peak > 1e-12 else 0.0
+    return [(float(ai * scale), float(oi), float(pi)) for ai, oi, pi in zip(a, om, ph)]
 
 
 def _draw_wander(rng: np.random.Generator, var: dict, t_start_s: float, t_end_s: float,
@@ -508,6 +531,9 @@ def _draw_wander(rng: np.random.Generator, var: dict, t_start_s: float, t_end_s:
             tilt = min(tilt, float(var['wander_tilt_gap_fraction']) * min(gaps) / reach)
     else:
         tilt = 0.0
+    hold = t_end_s - t_start_s
+    short = min(1.0, hold / float(var['wander_full_hold_s']))
+    tilt *= short
     bound = [0.0, 0.0, 0.0]
     for k in range(3):
         axis = int(np.flatnonzero(PLANE_NORMALS[k])[0])
@@ -516,14 +542,20 @@ def _draw_wander(rng: np.random.Generator, var: dict, t_start_s: float, t_end_s:
         else:
             bound[axis] = min(float(var['wander_slide_gap_fraction']) * gap_m[k],
                               float(var['wander_slide_max_m']))
-    terms = [tuple(_sinusoids(rng, bound[i], n_terms, period_s)) for i in range(3)]
+        bound[axis] *= short
+    blend_s = min(float(var['wander_blend_s']), 0.3 * hold)
+    tau = np.arange(0.0, hold, 0.002)
+    x_in = np.clip(tau / blend_s, 0.0, 1.0) if blend_s > 0 else np.ones_like(tau)
+    x_out = np.clip((hold - tau) / blend_s, 0.0, 1.0) if blend_s > 0 else np.ones_like(tau)
+    blend = _min_jerk(x_in) * _min_jerk(x_out)
+    terms = [tuple(_scaled_to_peak(_sinusoids(rng, n_terms, period_s), bound[i], tau, blend))
+             for i in range(3)]
     rotation_terms = []
     for u in axes if tilt > 0.0 else ():
-        for a, om, ph in _sinusoids(rng, tilt, n_terms, period_s):
+        for a, om, ph in _scaled_to_peak(_sinusoids(rng, n_terms, period_s), tilt, tau, blend):
             rotation_terms.append((float(a * u[0]), float(a * u[1]), float(a * u[2]), om, ph))
-    hold = t_end_s - t_start_s
     return Wander(
-        t_start_s, t_end_s, min(float(var['wander_blend_s']), 0.3 * hold),
+        t_start_s, t_end_s, blend_s,
         tuple(float(v) for v in centre), quaternion_from_matrix(rot),
         tuple(float(v) for v in centre - pivot), terms[0], terms[1], terms[2],
         tuple(rotation_terms), tuple(bound), tilt if rotation_terms else 0.0,

@@ -97,7 +97,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='CF priors (default uniform)')
     parser.add_argument('--reg-covar', type=float, default=1e-6, metavar='V',
                         help='variance added to every covariance diagonal, in standardised '
-                             'units (default 1e-6)')
+                             'units (default 1e-6); raise it (e.g. 0.3) when runs differ more '
+                             'than the spread within one CF (e.g. a corner that moves between '
+                             'runs), choosing it on a validation run, not the test run')
     parser.add_argument('--rejection-quantile', type=_rejection_quantile,
                         default=DEFAULT_REJECTION_QUANTILE, metavar='Q|none',
                         help='per-CF log-likelihood quantile stored for --reject-unknown in '

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -108,6 +109,11 @@ def test_recorder_keeps_everything_published_before_the_signal(
     with AnyReader([out], default_typestore=TYPESTORE) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}
         assert set(counts) == set(expected), counts
+        # Everything the node received is in the bag: its own closing count equals the file's.
+        closing = re.search(r'closed \S+: (.*)', log.read_text())
+        assert closing, log.read_text()
+        logged = dict(item.split(': ') for item in closing.group(1).strip().split(', '))
+        assert {t: int(n) for t, n in logged.items() if int(n)} == counts
         for topic, n in expected.items():
             assert 0.9 * n <= counts[topic] <= n, (topic, counts[topic], n)
         forces, stamps, log_minus_stamp_ns, posteriors = [], [], [], []

@@ -218,10 +218,12 @@ def write_plots(directory: Path, model, dataset, predicted: np.ndarray,
     directory.mkdir(parents=True, exist_ok=True)
     time_s = plots.concatenated_time_s(dataset.stamps_ns, dataset.source)
     names = ', '.join(Path(p).name for p in dataset.paths)
+    bag_starts = [(float(time_s[dataset.source == s].min()), Path(dataset.paths[s]).name)
+                  for s in np.unique(dataset.source)]
     written = [plots.figure4_cf_outputs(
         directory / 'figure4_cf_outputs.png', time_s, dataset.labels, predicted, model.labels,
         title=f'Figure 4: CFs desired (green) and EM-GMM outputs (blue), model '
-              f'{model.model_id} on {names}')]
+              f'{model.model_id} on {names}', bag_starts=bag_starts)]
     cf = fig5_cf or default_fig5_cf(model, dataset)
     if cf is not None:
         if cf not in model.labels:

@@ -49,11 +49,13 @@ def panel_order(truth: np.ndarray, labels: Sequence[str]) -> list[str]:
 
 
 def figure4_cf_outputs(path: str | Path, time_s: np.ndarray, truth: np.ndarray,
-                       predicted: np.ndarray, labels: Sequence[str], title: str = '') -> Path:
+                       predicted: np.ndarray, labels: Sequence[str], title: str = '',
+                       bag_starts: Sequence[tuple[float, str]] = ()) -> Path:
     """Figure 4: one panel per CF, desired (green) vs model output (blue), 0/1 over time.
 
     time_s, truth, predicted : (n,). Samples whose truth is none of ``labels`` (e.g. 'other'
-    transitions) have desired 0 everywhere and are shaded grey.
+    transitions) have desired 0 everywhere and are shaded grey. ``bag_starts`` (time, name)
+    pairs mark where each recording begins when several are drawn one after another.
     """
     order = np.argsort(time_s, kind='stable')
     t, truth, predicted = time_s[order], truth[order], predicted[order]
@@ -70,6 +72,8 @@ def figure4_cf_outputs(path: str | Path, time_s: np.ndarray, truth: np.ndarray,
         ax.step(t, desired, where='post', color='tab:green', linewidth=2.2, label='desired')
         ax.step(t, output * 0.92, where='post', color='tab:blue', linewidth=1.0,
                 label='EM-GMM output')
+        for start_s, _ in bag_starts[1:]:
+            ax.axvline(start_s, color='0.4', linestyle=':', linewidth=0.8)
         in_cf = truth == cf
         csr = f'{100 * np.mean(predicted[in_cf] == cf):.1f}%' if in_cf.any() else 'n/a'
         ax.set_ylim(-0.1, 1.15)
@@ -78,7 +82,9 @@ def figure4_cf_outputs(path: str | Path, time_s: np.ndarray, truth: np.ndarray,
         ax.text(1.0, 0.5, f' CSR {csr}', transform=ax.transAxes, va='center', fontsize=8)
     axes[0, 0].legend(loc='lower left', bbox_to_anchor=(0.0, 1.02), ncol=3, fontsize=8,
                       frameon=False)
-    axes[-1, 0].set_xlabel('time (s)')
+    axes[-1, 0].set_xlabel('time (s)' + ('' if len(bag_starts) < 2 else ', recordings one '
+                           'after another: ' + ', '.join(f'{name} at {t:.0f} s'
+                                                         for t, name in bag_starts)))
     fig.suptitle(title or 'Figure 4: CFs desired (green) and EM-GMM model outputs (blue)',
                  fontsize=10)
     fig.tight_layout()

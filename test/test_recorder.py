@@ -158,3 +158,34 @@ def test_recorder_refuses_an_existing_output_and_a_bad_storage(tmp_path: Path, r
         assert message in result.stderr
     assert not (tmp_path / 'new').exists() and not (tmp_path / 'new.partial').exists()
     assert list(out.iterdir()) == []
+
+
+def test_recorder_finds_the_type_of_a_topic_it_does_not_know(tmp_path: Path, rclpy_context):
+    out, log = tmp_path / 'recording', tmp_path / 'recorder.log'
+    cmd = [sys.executable, '-m', 'cf_recognition.recorder_node', '--ros-args',
+           '-p', f'output_path:={out}', '-p', 'topics:=[extra/chatter, fri/wrench]',
+           '-p', 'discovery_period_s:=0.2']
+    proc = subprocess.Popen(cmd, stdout=log.open('w'), stderr=subprocess.STDOUT,
+                            env=os.environ.copy())
+    node = rclpy.create_node('test_chatter', context=rclpy_context)
+    try:
+        pub = node.create_publisher(String, 'extra/chatter', 10)
+        _wait_for(lambda: pub.get_subscription_count() >= 1, 20.0,
+                  'the recorder to discover extra/chatter', proc, log)
+        for k in range(20):
+            pub.publish(String(data=f'message {k}'))
+            time.sleep(0.01)
+        time.sleep(0.3)
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=20.0) == 0, log.read_text()
+    finally:
+        node.destroy_node()
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert 'found /extra/chatter [std_msgs/msg/String]' in log.read_text()
+    with AnyReader([out], default_typestore=TYPESTORE) as reader:
+        (conn,) = reader.connections  # nothing published on fri/wrench: not in the bag
+        assert (conn.topic, conn.msgtype) == ('/extra/chatter', 'std_msgs/msg/String')
+        texts = [reader.deserialize(raw, conn.msgtype).data for _, _, raw in reader.messages()]
+    assert 18 <= len(texts) <= 20 and texts == sorted(texts, key=lambda t: int(t.split()[1]))

@@ -185,14 +185,15 @@ def train_model(dataset, n_components=3, structure: str = 'joint', covariance_ty
 
 
 def format_fit_report(fit_report: list[dict]) -> str:
-    """The per-CF training table."""
+    """The per-CF training table (per_signal components: 12x3 = 3 for each of 12 signals,
+    1..5 = from 1 to 5 depending on the signal)."""
     lines = [f'{"CF":<10} {"samples":>8} {"components":>10} {"converged":>9} '
              f'{"iterations":>10} {"mean log-lik":>12} {"fit s":>7}']
     for r in fit_report:
         comps = r['n_components']
-        comps = str(comps) if isinstance(comps, int) else '/'.join(map(str, comps))
-        if len(comps) > 10:
-            comps = f'{min(r["n_components"])}..{max(r["n_components"])}'
+        if not isinstance(comps, int):  # per_signal: one count per signal
+            comps = f'{len(comps)}x{comps[0]}' if len(set(comps)) == 1 else \
+                f'{min(comps)}..{max(comps)}'
         lines.append(f'{r["label"]:<10} {r["n_samples"]:>8d} {comps:>10} '
                      f'{"yes" if r["converged"] else "NO":>9} {r["n_iter"]:>10d} '
                      f'{r["mean_log_likelihood"]:>12.3f} {r["fit_s"]:>7.3f}')

@@ -13,15 +13,18 @@ label, value = '%.6g'), so ``ros2 topic echo`` alone tells which value is which 
 ``diagnostics_period_s`` it publishes its health on ``/diagnostics``. ``~/reload_model``
 (std_srvs/Trigger) reloads the model file; so does setting ``model_path``.
 
-The hot path is message -> preallocated row -> ``extractor.transform_one`` ->
-``classifier.log_likelihoods_one`` -> publish; the only per-sample checks are finite values,
-the quaternion's norm, the frame id (if one is expected) and the stamp order.
+The hot path is serialized message (a ``raw=True`` subscription: no rclpy message object) ->
+preallocated row (:func:`~cf_recognition.ros_convert.read_wrench_cdr`) -> pairing ->
+``extractor.transform_one`` -> ``classifier.log_likelihoods_one`` -> pre-serialized outputs.
+The only per-sample checks are finite values, the quaternion's norm, the frame id (if one is
+expected), the stamp order and finite scores.
 
 Run: ``ros2 run cf_recognition recognizer --ros-args -p model_path:=model.npz``
 (or ``--params-file config/recognizer.yaml``).
 """
 from __future__ import annotations
 
+import faulthandler
 import math
 import sys
 import time
@@ -47,11 +50,12 @@ from cf_recognition import model_io
 from cf_recognition.classifier import UNKNOWN
 from cf_recognition.errors import CFRecognitionError, FeatureError, ModelFileError
 from cf_recognition.pairing import (POSE, REJECT_BACKWARDS, REJECT_REPEATED, STREAMS, WRENCH,
-                                    StampPairer)
+                                    Pair, StampPairer)
 from cf_recognition.ros_convert import (INVALID_FRAME_ID, INVALID_NON_FINITE,
                                         INVALID_UNNORMALISED_QUATERNION,
-                                        INVALID_ZERO_QUATERNION, LabelledValues, key_values,
-                                        read_pose_into, read_wrench_into, stamp_to_ns)
+                                        INVALID_MALFORMED, INVALID_ZERO_QUATERNION,
+                                        LabelledValuesCdr, key_values, read_pose_cdr,
+                                        read_wrench_cdr, string_cdr)
 from cf_recognition.smoothing import StickyHMM
 
 NODE_NAME = 'recognizer'
@@ -62,7 +66,8 @@ SMOOTHING_CHOICES = ('none', 'hmm')
 #: every model) while rejection is off: the winner would be arbitrary, so it is dropped
 INVALID_SCORE = 'non_finite_score'
 INVALID_REASONS = (INVALID_NON_FINITE, INVALID_ZERO_QUATERNION, INVALID_UNNORMALISED_QUATERNION,
-                   INVALID_FRAME_ID, REJECT_BACKWARDS, REJECT_REPEATED, INVALID_SCORE)
+                   INVALID_FRAME_ID, REJECT_BACKWARDS, REJECT_REPEATED, INVALID_SCORE,
+                   INVALID_MALFORMED)
 #: per-sample processing times kept for the latency percentiles
 LATENCY_WINDOW = 4096
 
@@ -174,8 +179,11 @@ class Engine:
         self.last_stamp_ns: int | None = None
         self.is_unknown = (_unknown_test(model.classifier, len(self.labels))
                            if settings['reject_unknown'] else None)
-        self.log_likelihood_msg = LabelledValues('log_likelihoods', self.labels, self.model_id)
-        self.posterior_msg = LabelledValues('posterior', self.labels, self.model_id)
+        # Outputs pre-serialized: one std_msgs/String per CF, DiagnosticArrays from templates.
+        self.label_cdr = {label: string_cdr(label) for label in self.labels + (UNKNOWN,)}
+        self.log_likelihood_cdr = LabelledValuesCdr('log_likelihoods', self.labels,
+                                                    self.model_id)
+        self.posterior_cdr = LabelledValuesCdr('posterior', self.labels, self.model_id)
 
     @classmethod
     def load(cls, path: str, settings: dict[str, Any]) -> 'Engine':
@@ -226,7 +234,6 @@ class RecognizerNode(Node):
         validate_settings(settings)
         self._settings = settings
         self._engine = Engine.load(settings['model_path'], settings)
-        self._cf_msg = String()
         self.current_cf = ''
 
         depth = settings['max_pending'] + 2
@@ -273,9 +280,10 @@ class RecognizerNode(Node):
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self._wrench_sub = self.create_subscription(WrenchStamped, WRENCH_TOPIC,
                                                     self._on_wrench, sensor_qos,
-                                                    event_callbacks=quiet_sub)
+                                                    event_callbacks=quiet_sub, raw=True)
         self._pose_sub = self.create_subscription(PoseStamped, POSE_TOPIC, self._on_pose,
-                                                  sensor_qos, event_callbacks=quiet_sub)
+                                                  sensor_qos, event_callbacks=quiet_sub,
+                                                  raw=True)
         self._reload_srv = self.create_service(Trigger, '~/reload_model', self._on_reload)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._diag_timer = self.create_timer(settings['diagnostics_period_s'],
@@ -286,18 +294,18 @@ class RecognizerNode(Node):
             f'{self._pose_sub.topic_name}')
 
     # ----------------------------------------------------------------------------- hot path
-    def _on_wrench(self, msg: WrenchStamped) -> None:
+    def _on_wrench(self, buf: bytes) -> None:
+        """fri/wrench, serialized (``raw=True``): no message object is ever built."""
         start_ns = time.perf_counter_ns()
-        if self._wrench_frame and msg.header.frame_id != self._wrench_frame:
-            self._reject(WRENCH, INVALID_FRAME_ID, msg.header.frame_id)
-            return
         row = self._next_row[WRENCH]
-        reason = read_wrench_into(msg, self._wrench_rows[row])
+        stamp_ns, frame, reason = read_wrench_cdr(buf, self._wrench_rows[row])
         if reason is not None:
             self._reject(WRENCH, reason)
             return
-        stamp = msg.header.stamp
-        pair = self._pairer.add(WRENCH, stamp_to_ns(stamp), (row, stamp))
+        if self._wrench_frame and frame != self._wrench_frame:
+            self._reject(WRENCH, INVALID_FRAME_ID, frame.decode(errors='replace'))
+            return
+        pair = self._pairer.add(WRENCH, stamp_ns, row)
         if pair is None:
             if self._pairer.last_rejection is not None:
                 self._reject(WRENCH, self._pairer.last_rejection)
@@ -305,19 +313,20 @@ class RecognizerNode(Node):
                 self._next_row[WRENCH] = (row + 1) % self._ring
             return
         self._next_row[WRENCH] = (row + 1) % self._ring
-        self._recognize(WRENCH, pair.wrench, pair.pose, start_ns)
+        self._recognize(WRENCH, pair, start_ns)
 
-    def _on_pose(self, msg: PoseStamped) -> None:
+    def _on_pose(self, buf: bytes) -> None:
+        """fri/pose, serialized (``raw=True``)."""
         start_ns = time.perf_counter_ns()
-        if self._pose_frame and msg.header.frame_id != self._pose_frame:
-            self._reject(POSE, INVALID_FRAME_ID, msg.header.frame_id)
-            return
         row = self._next_row[POSE]
-        reason = read_pose_into(msg, self._pose_rows[row], self._norm_tol)
+        stamp_ns, frame, reason = read_pose_cdr(buf, self._pose_rows[row], self._norm_tol)
         if reason is not None:
             self._reject(POSE, reason)
             return
-        pair = self._pairer.add(POSE, stamp_to_ns(msg.header.stamp), row)
+        if self._pose_frame and frame != self._pose_frame:
+            self._reject(POSE, INVALID_FRAME_ID, frame.decode(errors='replace'))
+            return
+        pair = self._pairer.add(POSE, stamp_ns, row)
         if pair is None:
             if self._pairer.last_rejection is not None:
                 self._reject(POSE, self._pairer.last_rejection)
@@ -325,12 +334,11 @@ class RecognizerNode(Node):
                 self._next_row[POSE] = (row + 1) % self._ring
             return
         self._next_row[POSE] = (row + 1) % self._ring
-        self._recognize(POSE, pair.wrench, pair.pose, start_ns)
+        self._recognize(POSE, pair, start_ns)
 
-    def _recognize(self, stream: int, wrench_entry: tuple[int, Any], pose_row: int,
-                   start_ns: int) -> None:
+    def _recognize(self, stream: int, pair: Pair, start_ns: int) -> None:
         engine = self._engine  # one read: a reload swaps the whole engine between samples
-        wrench_row, stamp = wrench_entry
+        stamp_ns, wrench_row, pose_row = pair
         try:
             features = engine.transform_one(self._wrench_rows[wrench_row],
                                             self._position_views[pose_row],
@@ -350,24 +358,22 @@ class RecognizerNode(Node):
         if engine.smoother is None:
             log_post = [a + b for a, b in zip(ll, engine.log_prior)]
         else:
-            stamp_ns = stamp.sec * 1_000_000_000 + stamp.nanosec
             elapsed_s = (None if engine.last_stamp_ns is None
                          else (stamp_ns - engine.last_stamp_ns) * 1e-9)
             engine.last_stamp_ns = stamp_ns
             log_post = engine.smoother.update(log_likelihood, elapsed_s=elapsed_s).tolist()
         best = max(log_post)
         label = UNKNOWN if unknown else engine.labels[log_post.index(best)]
-        self._cf_msg.data = label
-        self._cf_pub.publish(self._cf_msg)
+        self._cf_pub.publish(engine.label_cdr[label])
         if self._publish_values:
-            self._ll_pub.publish(engine.log_likelihood_msg.fill(stamp, ll))
+            self._ll_pub.publish(engine.log_likelihood_cdr.serialize(stamp_ns, ll))
             if best == -math.inf:
                 posterior = [math.nan] * len(log_post)
             else:
                 exp = [math.exp(v - best) for v in log_post]
                 total = sum(exp)
                 posterior = [v / total for v in exp]
-            self._posterior_pub.publish(engine.posterior_msg.fill(stamp, posterior))
+            self._posterior_pub.publish(engine.posterior_cdr.serialize(stamp_ns, posterior))
         self.current_cf = label
         self.processed += 1
         self._latency_ns[self._latency_count % LATENCY_WINDOW] = (time.perf_counter_ns()
@@ -386,8 +392,8 @@ class RecognizerNode(Node):
     # ------------------------------------------------------------------- parameters, reload
     def _apply_fast_settings(self, settings: dict[str, Any]) -> None:
         """Copy the live-changeable settings the hot path reads into plain attributes."""
-        self._wrench_frame = settings['expected_wrench_frame']
-        self._pose_frame = settings['expected_pose_frame']
+        self._wrench_frame = settings['expected_wrench_frame'].encode()
+        self._pose_frame = settings['expected_pose_frame'].encode()
         self._norm_tol = settings['quaternion_norm_tol']
         self._publish_values = settings['publish_values']
         self._warn_throttle_s = settings['warn_throttle_s'] or 1e-9
@@ -547,6 +553,7 @@ def _s_to_ns(seconds: float) -> int:
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run cf_recognition recognizer``; returns the exit status."""
+    faulthandler.enable()  # a crash in the C layers below prints where Python was
     rclpy.init(args=args)
     node = None
     try:

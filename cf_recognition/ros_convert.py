@@ -3,9 +3,18 @@
 Reading is built for the recognizer's hot path: a message's fields go straight into a
 preallocated row, and the only checks are the cheap ones (finite values, quaternion norm).
 Writing builds the labelled per-CF messages once per model and only refreshes their values.
+
+The hot path can skip rclpy's message objects altogether: a ``raw=True`` subscription hands
+over the serialized CDR bytes, and :func:`read_wrench_cdr` / :func:`read_pose_cdr` unpack
+the few fields with ``struct`` (a PoseStamped object costs tens of microseconds to build).
+Outputs go out pre-serialized the same way (:func:`string_cdr`, :class:`LabelledValuesCdr`).
+Layout: the 4-byte encapsulation header, then plain CDR (XCDR1, what rmw_fastrtps and
+rmw_cyclonedds write for ROS messages), every primitive aligned to its size from the end of
+the header; anything else falls back to rclpy's deserializer.
 """
 from __future__ import annotations
 
+import struct
 from typing import Sequence
 
 import numpy as np
@@ -18,6 +27,7 @@ INVALID_NON_FINITE = 'non_finite'
 INVALID_ZERO_QUATERNION = 'zero_quaternion'
 INVALID_UNNORMALISED_QUATERNION = 'unnormalised_quaternion'
 INVALID_FRAME_ID = 'unexpected_frame_id'
+INVALID_MALFORMED = 'malformed'
 
 #: below this squared norm a quaternion carries no orientation at all
 _ZERO_QUATERNION_NORM2 = 1e-12
@@ -81,6 +91,167 @@ def read_pose_into(msg: PoseStamped, out: np.ndarray, norm_tol: float) -> str | 
     out[5] = qz
     out[6] = qw
     return None
+
+
+# ------------------------------------------------------------------------- serialized (CDR)
+_ENCAPSULATION = {b'\x00\x01': '<', b'\x00\x00': '>'}  # CDR_LE, CDR_BE (XCDR1)
+_HEAD = {e: struct.Struct(e + 'iII') for e in '<>'}          # stamp.sec, .nanosec, len(frame_id)
+_WRENCH = {e: struct.Struct(e + '6d') for e in '<>'}
+_POSE = {e: struct.Struct(e + '7d') for e in '<>'}
+
+
+def _unpack_stamped(buf: bytes, body: dict) -> tuple[int, bytes, tuple]:
+    """(stamp_ns, frame_id bytes, doubles) of a serialized ``*Stamped`` of plain doubles."""
+    endian = _ENCAPSULATION[buf[:2]]
+    sec, nanosec, n = _HEAD[endian].unpack_from(buf, 4)
+    end = 12 + n                       # data offset after frame_id (length includes its NUL)
+    values = body[endian].unpack_from(buf, 4 + ((end + 7) & ~7))
+    return sec * 1_000_000_000 + nanosec, buf[16:15 + n], values
+
+
+def read_wrench_cdr(buf: bytes, out: np.ndarray) -> tuple[int, bytes, str | None]:
+    """A serialized geometry_msgs/WrenchStamped -> ``out`` (6,) (fx..tz in N and N m).
+
+    Returns (stamp_ns, frame_id as bytes, None) or, for unusable values, the reason in the
+    last place (``out`` untouched then).
+    """
+    try:
+        stamp_ns, frame, (fx, fy, fz, tx, ty, tz) = _unpack_stamped(buf, _WRENCH)
+    except (KeyError, struct.error):
+        msg = _deserialize(buf, WrenchStamped)
+        if msg is None:
+            return 0, b'', INVALID_MALFORMED
+        return stamp_to_ns(msg.header.stamp), msg.header.frame_id.encode(), \
+            read_wrench_into(msg, out)
+    total = fx + fy + fz + tx + ty + tz
+    if total - total != 0.0:
+        return stamp_ns, frame, INVALID_NON_FINITE
+    out[0] = fx
+    out[1] = fy
+    out[2] = fz
+    out[3] = tx
+    out[4] = ty
+    out[5] = tz
+    return stamp_ns, frame, None
+
+
+def read_pose_cdr(buf: bytes, out: np.ndarray, norm_tol: float
+                  ) -> tuple[int, bytes, str | None]:
+    """A serialized geometry_msgs/PoseStamped -> ``out`` (7,) (x, y, z in m; qx, qy, qz, qw).
+
+    Returns (stamp_ns, frame_id as bytes, None or the reason, as :func:`read_pose_into`).
+    """
+    try:
+        stamp_ns, frame, (x, y, z, qx, qy, qz, qw) = _unpack_stamped(buf, _POSE)
+    except (KeyError, struct.error):
+        msg = _deserialize(buf, PoseStamped)
+        if msg is None:
+            return 0, b'', INVALID_MALFORMED
+        return stamp_to_ns(msg.header.stamp), msg.header.frame_id.encode(), \
+            read_pose_into(msg, out, norm_tol)
+    total = x + y + z + qx + qy + qz + qw
+    if total - total != 0.0:
+        return stamp_ns, frame, INVALID_NON_FINITE
+    norm2 = qx * qx + qy * qy + qz * qz + qw * qw
+    if norm2 < _ZERO_QUATERNION_NORM2:
+        return stamp_ns, frame, INVALID_ZERO_QUATERNION
+    if abs(norm2 ** 0.5 - 1.0) > norm_tol:
+        return stamp_ns, frame, INVALID_UNNORMALISED_QUATERNION
+    out[0] = x
+    out[1] = y
+    out[2] = z
+    out[3] = qx
+    out[4] = qy
+    out[5] = qz
+    out[6] = qw
+    return stamp_ns, frame, None
+
+
+def _deserialize(buf: bytes, msg_type):
+    """rclpy's deserializer, for encodings the fast path does not read; None if it fails."""
+    from rclpy.serialization import deserialize_message
+    try:
+        return deserialize_message(buf, msg_type)
+    except (RuntimeError, ValueError, TypeError):
+        return None
+
+
+_U32 = struct.Struct('<I').pack
+#: zero bytes that align an offset o to 4, indexed by o & 3
+_PADS = (b'', b'\x00\x00\x00', b'\x00\x00', b'\x00')
+
+
+class _CdrWriter:
+    """Plain little-endian CDR (XCDR1) after the encapsulation header, appended piecewise."""
+
+    def __init__(self, offset: int = 0) -> None:
+        self.parts: list[bytes] = []
+        self.offset = offset  # bytes written since the end of the encapsulation header
+
+    def align(self, size: int) -> None:
+        pad = -self.offset % size
+        if pad:
+            self.parts.append(b'\x00' * pad)
+            self.offset += pad
+
+    def raw(self, data: bytes) -> None:
+        self.parts.append(data)
+        self.offset += len(data)
+
+    def u32(self, value: int) -> None:
+        self.align(4)
+        self.raw(struct.pack('<I', value))
+
+    def string(self, text: bytes) -> None:
+        self.u32(len(text) + 1)
+        self.raw(text + b'\x00')
+
+
+def string_cdr(text: str) -> bytes:
+    """A serialized std_msgs/String (publishable as bytes by any String publisher)."""
+    writer = _CdrWriter()
+    writer.string(text.encode())
+    return b'\x00\x01\x00\x00' + b''.join(writer.parts)
+
+
+class LabelledValuesCdr:
+    """:class:`LabelledValues`, serialized directly: the same DiagnosticArray as bytes.
+
+    Everything up to the first value is fixed per model; :meth:`serialize` writes the
+    stamp and the values ('%.6g') around it.
+    """
+
+    def __init__(self, name: str, labels: Sequence[str], hardware_id: str = '') -> None:
+        head = _CdrWriter(offset=8)          # after stamp.sec and stamp.nanosec
+        head.string(b'')                     # header.frame_id
+        head.u32(1)                          # one DiagnosticStatus
+        head.raw(DiagnosticStatus.OK)        # level (a byte)
+        head.string(name.encode())
+        head.string(b'')                     # message
+        head.string(hardware_id.encode())
+        head.u32(len(labels))                # values
+        self._head = b''.join(head.parts)
+        self._head_end = head.offset
+        # Each key (length, text, NUL) with the padding that brings its value's length
+        # field to a multiple of 4: after an aligned start that padding is fixed per key.
+        self._keys = []
+        for label in labels:
+            key = _CdrWriter()
+            key.string(str(label).encode())
+            key.align(4)
+            self._keys.append(b''.join(key.parts))
+        self._stamp = struct.Struct('<iI').pack
+
+    def serialize(self, stamp_ns: int, values: Sequence[float]) -> bytes:
+        """Bytes of the DiagnosticArray with header.stamp = ``stamp_ns`` and these values."""
+        sec, nanosec = divmod(stamp_ns, 1_000_000_000)
+        parts = [b'\x00\x01\x00\x00', self._stamp(sec, nanosec), self._head]
+        offset = self._head_end
+        for key, value in zip(self._keys, values):
+            text = b'%.6g' % value
+            parts += (_PADS[offset & 3], key, _U32(len(text) + 1), text, b'\x00')
+            offset += (-offset & 3) + len(key) + len(text) + 5
+        return b''.join(parts)
 
 
 def wrench_stamped(stamp_ns: int, wrench: Sequence[float], frame_id: str = 'tool'

@@ -24,6 +24,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
 from geometry_msgs.msg import PoseStamped, WrenchStamped  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
@@ -34,8 +35,9 @@ from cf_recognition.errors import CFRecognitionError  # noqa: E402
 from cf_recognition.features import FeatureExtractor  # noqa: E402
 from cf_recognition.recognizer_node import (PARAMETER_DEFAULTS, PARAMETERS,  # noqa: E402
                                             RecognizerNode)
-from cf_recognition.ros_convert import (labelled_values_to_dict, pose_stamped,  # noqa: E402
-                                        stamp_to_ns, wrench_stamped)
+from cf_recognition.ros_convert import (LabelledValuesCdr, labelled_values_to_dict,  # noqa
+                                        pose_stamped, read_pose_cdr, read_wrench_cdr,
+                                        stamp_to_ns, string_cdr, wrench_stamped)
 
 REPO = Path(__file__).resolve().parents[1]
 START_NS = 1_700_000_000_000_000_000
@@ -231,6 +233,45 @@ def harness(rclpy_context):
 
 
 # ------------------------------------------------------------------------------------ tests
+@pytest.mark.parametrize('frame_id', ['', 'a', 'tool', 'base_link', 'tool0_frame'])
+def test_serialized_inputs_read_like_the_messages(frame_id):
+    """The raw-CDR fast path reads what rclpy serialized, for every frame_id padding."""
+    wrench = [1.5, -2.25, 3e-3, -4.0, 5.5, -6e5]
+    out = np.zeros(6)
+    buf = serialize_message(wrench_stamped(START_NS + 123, wrench, frame_id))
+    assert read_wrench_cdr(buf, out) == (START_NS + 123, frame_id.encode(), None)
+    assert out.tolist() == wrench
+    pose_out = np.zeros(7)
+    q = [0.5, -0.5, 0.5, 0.5]
+    buf = serialize_message(pose_stamped(-3 * PERIOD_NS, [0.1, 0.2, -0.3], q, frame_id))
+    assert read_pose_cdr(buf, pose_out, 1e-3) == (-3 * PERIOD_NS, frame_id.encode(), None)
+    assert pose_out.tolist() == [0.1, 0.2, -0.3] + q
+    for quaternion, reason in (([0, 0, 0, 0], 'zero_quaternion'),
+                               ([0, 0, 0, 1.01], 'unnormalised_quaternion'),
+                               ([0, 0, math.nan, 1], 'non_finite')):
+        buf = serialize_message(pose_stamped(0, [0, 0, 0], quaternion, frame_id))
+        assert read_pose_cdr(buf, pose_out, 1e-3)[2] == reason
+    buf = serialize_message(wrench_stamped(0, [0, 0, 0, 0, math.inf, 0], frame_id))
+    assert read_wrench_cdr(buf, out)[2] == 'non_finite' and out.tolist() == wrench
+    assert read_wrench_cdr(b'\x00\x01\x00\x00\x01', out)[2] == 'malformed'
+
+
+def test_serialized_outputs_deserialize_to_the_labelled_messages():
+    labels = ('fs', 'v-f', 'ef-2f', '2f-2f', 'a-much-longer-label')
+    for name, values in (('posterior', [0.5, 1e-300, 0.125, 0.0, 1.0 / 3.0]),
+                         ('log_likelihoods', [-1.5, -1e6, 3.25, -math.inf, math.nan])):
+        buf = LabelledValuesCdr(name, labels, 'model123').serialize(START_NS + 7, values)
+        msg = deserialize_message(buf, DiagnosticArray)
+        assert stamp_to_ns(msg.header.stamp) == START_NS + 7 and msg.header.frame_id == ''
+        (status,) = msg.status
+        assert (status.level, status.name, status.message, status.hardware_id) == (
+            DiagnosticStatus.OK, name, '', 'model123')
+        assert [kv.key for kv in status.values] == list(labels)
+        assert [kv.value for kv in status.values] == ['%.6g' % v for v in values]
+    for label in labels + ('unknown', ''):
+        assert deserialize_message(string_cdr(label), String).data == label
+
+
 def test_yaml_defaults_equal_the_declared_ones_and_descriptors_say_what_is_live():
     config = yaml.safe_load((REPO / 'config' / 'recognizer.yaml').read_text())
     assert config['recognizer']['ros__parameters'] == PARAMETER_DEFAULTS
@@ -298,7 +339,7 @@ def test_bad_messages_are_counted_and_the_node_keeps_going(harness, models, stre
     assert sum(counts.pop('non_finite_score')) == 1
     assert counts == {'non_finite': [1, 1], 'zero_quaternion': [0, 1],
                       'unnormalised_quaternion': [0, 1], 'unexpected_frame_id': [1, 0],
-                      'stamp_backwards': [1, 1], 'stamp_repeated': [0, 0]}
+                      'stamp_backwards': [1, 1], 'stamp_repeated': [0, 0], 'malformed': [0, 0]}
     # Nothing was published for them: the node is alive and continues with good samples.
     cfs = peer.feed(stream_a, range(1, 40), start_ns=stamp + 100 * PERIOD_NS)
     assert [peer.cfs[0]] + cfs == list(predicted[:40])

@@ -183,6 +183,8 @@ def parse_task(data: object, source: str = 'task') -> Task:
     variation = data.get('variation') or {}
     if not isinstance(variation, dict) or set(variation) - set(DEFAULT_VARIATION):
         raise TaskError(f'{source}: "variation" keys must be among {sorted(DEFAULT_VARIATION)}')
+    for key, value in variation.items():
+        _check_variation(key, value, DEFAULT_VARIATION[key], source)
     waypoints = []
     for i, raw in enumerate(data['waypoints']):
         where = f'{source}: waypoint {i}'
@@ -214,6 +216,27 @@ def parse_task(data: object, source: str = 'task') -> Task:
                         'missing) and tilt_deg')
     return Task(str(data.get('name', source)), str(data.get('description', '')),
                 tuple(waypoints), dict(variation))
+
+
+def _check_variation(key: str, value, default, source: str) -> None:
+    """A variation value has the default's shape: a number >= 0, or a list of as many (a
+    range [lo, hi] with 0 <= lo <= hi; corner_jitter_m one per axis)."""
+    where = f'{source}: variation {key}'
+    if isinstance(default, list):
+        ok = (isinstance(value, list) and len(value) == len(default)
+              and all(isinstance(v, (int, float)) and v >= 0 for v in value))
+        if ok and key != 'corner_jitter_m':
+            ok = value[0] <= value[1] and (key != 'wander_period_s' or value[0] > 0)
+        if not ok:
+            shape = ('3 distances in m' if key == 'corner_jitter_m'
+                     else 'a range [lo, hi] with 0 <= lo <= hi')
+            raise TaskError(f'{where} must be {shape} (default {default}), got {value!r}')
+        return
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or value < 0 or (
+            key in ('wander_terms', 'wander_full_hold_s') and value <= 0) or (
+            key == 'wander_terms' and int(value) != value):
+        raise TaskError(f'{where} must be a number >= 0 (wander_terms a whole number >= 1, '
+                        f'wander_full_hold_s > 0; default {default}), got {value!r}')
 
 
 def _plane_values(values, where: str, key: str, minimum: float) -> dict[str, float]:

@@ -12,8 +12,8 @@ import pytest
 from cf_sim_bridge.labeller import cube_vertices
 from cf_sim_bridge.scene import PLANE_NORMALS, SceneConfig, matrix_from_quaternion
 from cf_sim_bridge.sim import LwrCornerSim
-from cf_sim_bridge.tasks import (DEFAULT_VARIATION, FEATURE_TOLERANCE_M, load_task, realise_task,
-                                 tilt_matrix, wobble_axes)
+from cf_sim_bridge.tasks import (DEFAULT_VARIATION, FEATURE_TOLERANCE_M, TaskError, load_task,
+                                 parse_task, realise_task, tilt_matrix, wobble_axes)
 
 CONFIG = SceneConfig()
 STIFFNESS = 2000.0          # ImpedanceGains().translational_stiffness
@@ -212,3 +212,21 @@ def test_task_a_v_f_hold_in_pybullet_wanders_and_stays_v_f():
     assert np.percentile(force, 5) > 0.4 * nominal
     slide = np.ptp(values[:, 1:3], axis=0)
     assert np.all(slide > 0.004), slide
+
+
+@pytest.mark.parametrize('variation, message', [
+    ({'wander_period_s': [0.5]}, 'wander_period_s must be a range'),
+    ({'wander_period_s': [0.0, 2.0]}, 'wander_period_s must be a range'),
+    ({'force_scale': [1.2, 0.8]}, 'force_scale must be a range'),
+    ({'corner_jitter_m': 0.001}, 'corner_jitter_m must be 3 distances'),
+    ({'wander_terms': 2.5}, 'wander_terms a whole number'),
+    ({'wander_force_fraction': -0.1}, 'must be a number >= 0'),
+    ({'wander_hand': 1}, 'keys must be among'),
+])
+def test_a_bad_variation_is_named(variation, message):
+    first = {'cf': 'fs', 'gap_m': {'floor': 0.02, 'wall_x': 0.05, 'wall_y': 0.05},
+             'tilt_deg': [0, 0, 0], 'hold_s': 0.3}
+    with pytest.raises(TaskError, match=message):
+        parse_task({'variation': variation, 'waypoints': [first]}, 'own.yaml')
+    parse_task({'variation': {'wander_terms': 2, 'force_scale': [0.9, 1.0]},
+                'waypoints': [first]}, 'own.yaml')

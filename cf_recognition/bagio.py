@@ -3,8 +3,9 @@
 Used by the simulator's headless recording, by the recorder node (which hands over the CDR
 bytes rclpy already serialised) and by tests that need small real bags.
 
-A bag is written into ``<path>.partial`` and renamed to ``<path>`` when it is closed, so a
-crashed run never leaves something that looks like a finished recording.
+A bag is written into ``<path>.partial/<name>`` and moved to ``<path>`` when it is closed, so a
+crashed run never leaves something that looks like a finished recording (and the storage file
+inside is named after the final bag, as ``ros2 bag`` names it).
 """
 from __future__ import annotations
 
@@ -89,11 +90,14 @@ class BagWriter:
         if storage not in STORAGES:
             raise DatasetError(f'unknown bag storage {storage!r}: use one of {sorted(STORAGES)}')
         self.path = Path(path)
-        self.partial = self.path.with_name(self.path.name + '.partial')
+        #: folder holding the bag while it is written (removed when the bag is closed)
+        self.partial_root = self.path.with_name(self.path.name + '.partial')
+        self.partial = self.partial_root / self.path.name
         if self.path.exists() and not overwrite:
             raise DatasetError(f'{self.path} exists: choose another output or remove it')
-        if self.partial.exists():
-            shutil.rmtree(self.partial)
+        if self.partial_root.exists():
+            shutil.rmtree(self.partial_root)
+        self.partial_root.mkdir(parents=True)
         self._writer = Writer(self.partial, version=9, storage_plugin=STORAGES[storage])
         self._writer.open()
         self._connections: dict[str, object] = {}
@@ -133,6 +137,7 @@ class BagWriter:
         if self.path.exists() and self._overwrite:
             shutil.rmtree(self.path)
         self.partial.rename(self.path)
+        self.partial_root.rmdir()
         return self.path
 
     def abort(self) -> None:
@@ -142,7 +147,7 @@ class BagWriter:
                 self._writer.close()
             finally:
                 self.closed = True
-                shutil.rmtree(self.partial, ignore_errors=True)
+                shutil.rmtree(self.partial_root, ignore_errors=True)
 
     def __enter__(self) -> 'BagWriter':
         return self

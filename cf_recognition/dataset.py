@@ -328,7 +328,7 @@ def _read_bag(path: Path, wrench_topic: str | None, pose_topic: str | None,
         raise DatasetError(f'bag {path} does not exist')
     if path.is_dir() and not (path / 'metadata.yaml').exists():
         hint = ' (an unfinished recording: its writer never closed it)' \
-            if path.name.endswith('.partial') else ''
+            if path.name.endswith('.partial') or path.parent.name.endswith('.partial') else ''
         raise DatasetError(f'{path} is not a rosbag2 recording: no metadata.yaml{hint}')
     try:
         with AnyReader([path], default_typestore=TYPESTORE) as reader:

@@ -11,7 +11,7 @@ subscribed at start; other names are subscribed once they appear in the ROS grap
 Wrench and pose (parameter ``sensor_topics``) use a sensor-data QoS (best effort), the rest a
 reliable one.
 
-The bag is written into ``<output_path>.partial`` and renamed when it is closed: on SIGINT or
+The bag is written into ``<output_path>.partial/`` and moved to ``<output_path>`` when it is closed: on SIGINT or
 SIGTERM the node stops, closes the bag (nothing it received is lost) and exits.
 """
 from __future__ import annotations

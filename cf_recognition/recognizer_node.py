@@ -68,6 +68,8 @@ INVALID_SCORE = 'non_finite_score'
 INVALID_REASONS = (INVALID_NON_FINITE, INVALID_ZERO_QUATERNION, INVALID_UNNORMALISED_QUATERNION,
                    INVALID_FRAME_ID, REJECT_BACKWARDS, REJECT_REPEATED, INVALID_SCORE,
                    INVALID_MALFORMED)
+MISSING_MODEL = ('parameter model_path is empty: pass --ros-args -p model_path:=MODEL.npz '
+                 '(a model written by `cf-recognition train`)')
 #: per-sample processing times kept for the latency percentiles
 LATENCY_WINDOW = 4096
 
@@ -156,9 +158,7 @@ def validate_settings(settings: dict[str, Any]) -> None:
                                                 and not math.isfinite(value)):
                 raise ParameterError(f'{name}={value!r} is outside [{low}, {high}]')
     if not settings['model_path']:
-        raise ParameterError(
-            'parameter model_path is empty: pass --ros-args -p model_path:=MODEL.npz '
-            '(a model written by `cf-recognition train`)')
+        raise ParameterError(MISSING_MODEL)
 
 
 class Engine:
@@ -189,9 +189,7 @@ class Engine:
     def load(cls, path: str, settings: dict[str, Any]) -> 'Engine':
         """Load ``path`` and build an engine; ModelFileError/ParameterError on failure."""
         if not path:
-            raise ParameterError('parameter model_path is empty: pass --ros-args -p '
-                                 'model_path:=MODEL.npz (a model written by `cf-recognition '
-                                 'train`)')
+            raise ParameterError(MISSING_MODEL)
         if not Path(path).is_file():
             raise ModelFileError(f'model file {path} does not exist: train one with '
                                  '`cf-recognition train` or fix model_path')

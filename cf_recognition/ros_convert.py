@@ -2,15 +2,14 @@
 
 Reading is built for the recognizer's hot path: a message's fields go straight into a
 preallocated row, and the only checks are the cheap ones (finite values, quaternion norm).
-Writing builds the labelled per-CF messages once per model and only refreshes their values.
 
 The hot path can skip rclpy's message objects altogether: a ``raw=True`` subscription hands
 over the serialized CDR bytes, and :func:`read_wrench_cdr` / :func:`read_pose_cdr` unpack
 the few fields with ``struct`` (a PoseStamped object costs tens of microseconds to build).
 Outputs go out pre-serialized the same way (:func:`string_cdr`, :class:`LabelledValuesCdr`).
-Layout: the 4-byte encapsulation header, then plain CDR (XCDR1, what rmw_fastrtps and
-rmw_cyclonedds write for ROS messages), every primitive aligned to its size from the end of
-the header; anything else falls back to rclpy's deserializer.
+Layout: the 4-byte encapsulation header, then plain CDR (XCDR1, what rclpy's serializer and
+rmw_fastrtps write; the tests check against the former), every primitive aligned to its size
+from the end of the header. Any other encapsulation falls back to rclpy's deserializer.
 """
 from __future__ import annotations
 
@@ -215,10 +214,12 @@ def string_cdr(text: str) -> bytes:
 
 
 class LabelledValuesCdr:
-    """:class:`LabelledValues`, serialized directly: the same DiagnosticArray as bytes.
+    """A serialized DiagnosticArray of per-CF values, built straight into CDR bytes.
 
-    Everything up to the first value is fixed per model; :meth:`serialize` writes the
-    stamp and the values ('%.6g') around it.
+    One DiagnosticStatus (level OK, ``name``, ``hardware_id``) whose KeyValues are (CF label,
+    '%.6g' of the value), so ``ros2 topic echo`` alone says which value is which CF.
+    Everything up to the first value is fixed per model; :meth:`serialize` writes the stamp
+    and the values around it.
     """
 
     def __init__(self, name: str, labels: Sequence[str], hardware_id: str = '') -> None:
@@ -279,31 +280,8 @@ def pose_stamped(stamp_ns: int, position: Sequence[float], quaternion_xyzw: Sequ
     return msg
 
 
-class LabelledValues:
-    """A DiagnosticArray with one status whose KeyValues are (CF label, value), reused.
-
-    ``ros2 topic echo`` of it alone says which value belongs to which CF. Built once per
-    model; :meth:`fill` refreshes stamp and values in place before each publish.
-    """
-
-    def __init__(self, name: str, labels: Sequence[str], hardware_id: str = '') -> None:
-        self._key_values = [KeyValue(key=str(label), value='') for label in labels]
-        status = DiagnosticStatus(level=DiagnosticStatus.OK, name=name,
-                                  hardware_id=hardware_id, values=self._key_values)
-        self.msg = DiagnosticArray(status=[status])
-        # The status holds the same KeyValue objects: refresh them without new lists.
-        self._key_values = self.msg.status[0].values
-
-    def fill(self, stamp, values: Sequence[float]) -> DiagnosticArray:
-        """Set header.stamp (a builtin_interfaces/Time) and the values ('%.6g')."""
-        self.msg.header.stamp = stamp
-        for key_value, value in zip(self._key_values, values):
-            key_value.value = '%.6g' % value
-        return self.msg
-
-
 def labelled_values_to_dict(msg: DiagnosticArray) -> dict[str, float]:
-    """The (label -> value) mapping of a message built by :class:`LabelledValues`."""
+    """The (label -> value) mapping of a DiagnosticArray from :class:`LabelledValuesCdr`."""
     return {kv.key: float(kv.value) for kv in msg.status[0].values}
 
 

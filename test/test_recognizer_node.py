@@ -24,6 +24,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
 from geometry_msgs.msg import PoseStamped, WrenchStamped  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.parameter_client import AsyncParameterClient  # noqa: E402
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
@@ -513,6 +514,17 @@ def test_separate_process_over_dds(rclpy_context, models, stream_a):
         diag = peer.latest_diagnostics(lambda s: any(
             kv.key == 'processed' and kv.value == str(len(stream_a)) for kv in s.values))
         assert diag['model_id'] == model.model_id
+        # Reload and a refused model_path change, through the real services.
+        assert _call_reload(peer).success
+        params = AsyncParameterClient(peer.peer, 'recognizer')
+        assert params.wait_for_services(timeout_sec=5.0)
+        future = params.set_parameters([Parameter('model_path', value='/nonexistent.npz')])
+        assert peer.spin_until(future.done)
+        (result,) = future.result().results
+        assert not result.successful and '/nonexistent.npz' in result.reason
+        future = params.get_parameters(['model_path'])
+        assert peer.spin_until(future.done)
+        assert future.result().values[0].string_value == str(models['a'])
     finally:
         peer.close()
         process.send_signal(signal.SIGINT)

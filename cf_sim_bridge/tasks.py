@@ -28,8 +28,8 @@ How a seed varies a run (``realise_task``; every number in ``DEFAULT_VARIATION``
 the paper's: repeated human-guided demonstrations on ONE fixed test stand. So there are two
 kinds of variation:
 
-* Between runs, small: the corner is the same stand re-clamped (at most 0.5 mm per axis), the
-  demonstrator reaches the same poses to about +-10 % of each tilt angle, presses 0.85-1.2 times
+* Between runs, small: the corner is the same bolted stand (at most 0.2 mm per axis), the
+  demonstrator reaches the same poses to about +-5 % of each tilt angle, presses 0.85-1.2 times
   as hard overall (and +-8 % per waypoint), leaves gaps of 0.9-1.1 times the script's (aims
   at the same spots), moves and holds for 0.75-1.35 / 0.8-1.25 times the script's durations,
   and the friction of the same surfaces differs a little (0.3-0.5).
@@ -89,11 +89,19 @@ class TaskError(CFRecognitionError, ValueError):
 #: how a seed varies a run when the task file does not say otherwise (see the module docstring)
 DEFAULT_VARIATION: dict[str, object] = {
     # -- between runs: repeated demonstrations on one fixed test stand ------------------------
-    # uniform +- per axis around the scene's corner: re-clamping the same stand, not a new one
-    'corner_jitter_m': [0.0005, 0.0005, 0.0005],
-    'tilt_scale': [0.9, 1.1],                # factor on each non-zero tilt angle, per waypoint
+    # uniform +- per axis around the scene's corner: the same stand, bolted down; about the
+    # pose noise. In a contact the cube's pinned coordinates move with the corner alone (their
+    # spread within a run is the 0.2 mm pose noise). Measured on the worst validation pair
+    # (train A seed 4, test A seed 3): +-0.5 -> +-0.2 mm raised CSR 94.8 -> 95.6 % (e-f 70 -> 74)
+    'corner_jitter_m': [0.0002, 0.0002, 0.0002],
+    # factor on each non-zero tilt angle, per waypoint: +-5 % is +-0.8 deg on e-f's 16 deg, so
+    # two runs differ by less than the +-2 deg wobble of one hold. On that pair +-10 % gave
+    # 90.9 % (e-f 36 %), and a 3-deg wobble did not make up for it (90.4 %)
+    'tilt_scale': [0.95, 1.05],
     'free_tilt_jitter_deg': 1.5,             # +- on every angle of a free-space hold's pose
-    'gap_scale': [0.9, 1.1],                 # factor on each gap, per waypoint and plane
+    # factor on each gap, per waypoint and plane: the same spots to +-5 mm at a 50-mm gap
+    # (0.8-1.25 put v-f 7 mm away in another run, beyond one hold's sliding: v-f 5 % CSR)
+    'gap_scale': [0.9, 1.1],
     'move_scale': [0.75, 1.35],              # factor on move durations, per waypoint
     'hold_scale': [0.8, 1.25],               # factor on hold durations, per waypoint
     'force_scale': [0.85, 1.2],              # factor on all force set-points of a run

@@ -2,6 +2,9 @@
 # Format: see cf_sim_bridge/tasks.py. Planes: floor (z = corner z), wall_x (x = corner x),
 # wall_y (y = corner y); the cube lives at x < corner x, y < corner y, z > corner z.
 # Gaps in m (clearance of the cube's nearest vertex), forces in N, angles in degrees, times in s.
+# A seed draws one run as a repeated demonstration on the same stand: small between-run changes
+# and a hand that wanders within every hold (force, sliding, tilt where the CF allows it); see
+# cf_sim_bridge/tasks.py, DEFAULT_VARIATION. A "variation:" mapping here would override it.
 name: A
 description: fs v-f fs e-f fs ef-2f f-f 2f-2f 3f-3f f-f fs (train on one run, test on another)
 waypoints:

@@ -434,6 +434,21 @@ def test_model_path_parameter_reloads_or_is_refused(harness, models, stream_a, t
     assert peer.feed(stream_a, range(20)) == list(predicted_b[:20])
 
 
+def test_live_parameter_changes_take_effect(harness, models, stream_a):
+    peer = harness(models['a'])
+    peer.send(START_NS, stream_a, 0, pose_frame='world')
+    assert peer.spin_until(lambda: len(peer.cfs) == 1)  # any frame accepted by default
+    assert peer.node.set_parameters([Parameter('expected_pose_frame', value='base'),
+                                     Parameter('publish_values', value=False)])[0].successful
+    peer.send(START_NS + PERIOD_NS, stream_a, 1, pose_frame='world')
+    assert peer.spin_until(lambda: peer.node.invalid['unexpected_frame_id'] == [0, 1])
+    n_posteriors = len(peer.posteriors)
+    peer.send(START_NS + 2 * PERIOD_NS, stream_a, 2, pose_frame='base')
+    assert peer.spin_until(lambda: len(peer.cfs) == 2)
+    peer.spin_until(lambda: False, timeout_s=0.2)
+    assert len(peer.posteriors) == n_posteriors  # values off: only the CF went out
+
+
 @pytest.mark.parametrize('name,value,message', [
     ('smoothing', 'kalman', 'one of'),
     ('pair_tolerance_s', -0.1, ''),

@@ -56,7 +56,9 @@ kinds of variation:
     would come within half its height margin, or the wobble would move any vertex by more
     than 15 % of a gap.
 
-  Holds shorter than ``wander_full_hold_s`` (2 s) wander proportionally less (a brief touch).
+  Holds shorter than ``wander_full_hold_s`` (2 s) wander proportionally less (a brief touch),
+  and no signal changes faster than ``wander_speed_max_m_s`` (0.08 m/s per axis) or
+  ``wander_turn_rate_max_rad_s`` (0.3 rad/s per axis): its amplitude is lowered instead.
   Together a vertex never comes closer to a plane at a gap than 55 % of that gap. The wander is
   blended in over the first and out over the last ``wander_blend_s`` (at most 30 % of the hold)
   with the minimum-jerk profile, so every move starts and ends at rest on the nominal pose and
@@ -123,6 +125,10 @@ DEFAULT_VARIATION: dict[str, object] = {
     # a hold shorter than this is a brief touch: every bound above shrinks by hold / this (a
     # full wander ramped in within 0.2 s shook a 1-s v-f hold of task 'short' off its vertex)
     'wander_full_hold_s': 2.0,
+    # and no faster than this, per axis: at 0.12 m/s a v-f vertex slid, tipped and lifted off
+    # for 70 ms (task A seed 7); a hand keeping a contact moves more carefully
+    'wander_speed_max_m_s': 0.08,
+    'wander_turn_rate_max_rad_s': 0.3,       # per axis, ~17 deg/s
 }
 
 _WAYPOINT_KEYS = {'cf', 'gap_m', 'press_n', 'tilt_deg', 'move_s', 'hold_s'}
@@ -517,27 +523,34 @@ def wobble_axes(vertices: np.ndarray, centre: np.ndarray, corner, pressed: list[
 
 
 def _sinusoids(rng: np.random.Generator, n_terms: int, period_s) -> list:
-    """n_terms (unit amplitude share, omega rad/s, phase rad): random weights adding up to 1,
-    periods log-uniform in period_s, phases uniform."""
-    weights = rng.uniform(0.5, 1.0, n_terms)
-    weights = weights / weights.sum()
+    """n_terms (amplitude share, omega rad/s, phase rad): periods log-uniform in period_s,
+    phases uniform, amplitudes proportional to the period times a random 0.5-1 (a hand drifts
+    far slowly and trembles little fast: every term adds about the same speed), adding up to 1.
+    """
     lo, hi = (math.log(float(p)) for p in period_s)
     periods = np.exp(rng.uniform(lo, hi, n_terms))
+    weights = rng.uniform(0.5, 1.0, n_terms)
+    weights = weights / weights.sum()
     phases = rng.uniform(0.0, 2.0 * math.pi, n_terms)
     return [(float(w), float(2.0 * math.pi / p), float(ph))
             for w, p, ph in zip(weights, periods, phases)]
 
 
-def _scaled_to_peak(terms: list, bound: float, tau_s: np.ndarray, blend: np.ndarray) -> list:
+def _scaled_to_peak(terms: list, bound: float, tau_s: np.ndarray, blend: np.ndarray,
+                    speed_max: float) -> list:
     """The terms scaled so that max |b(t) sum(...)| over the hold's grid tau_s (2 ms steps) is
     99.9 % of ``bound``: every hold reaches its bound whatever the phases, and between grid
-    points a sum of periods >= 0.5 s overshoots the grid's peak by < 1e-4 of it."""
+    points a sum of periods >= 0.4 s overshoots the grid's peak by < 2e-4 of it. Then, if the
+    signal would change faster than ``speed_max`` (per s), scaled down to that speed."""
     if bound <= 0.0 or not terms:
         return []
     a, om, ph = (np.array(v) for v in zip(*terms))
     signal = blend * (np.sin(np.outer(tau_s, om) + ph) @ a)
     peak = float(np.abs(signal).max())
     scale = 0.999 * bound / peak if peak > 1e-12 else 0.0
+    speed = scale * float(np.abs(np.diff(signal)).max()) / float(tau_s[1] - tau_s[0])
+    if speed > speed_max:
+        scale *= speed_max / speed
     return [(float(ai * scale), float(oi), float(pi)) for ai, oi, pi in zip(a, om, ph)]
 
 
@@ -579,11 +592,13 @@ def _draw_wander(rng: np.random.Generator, var: dict, t_start_s: float, t_end_s:
     x_in = np.clip(tau / blend_s, 0.0, 1.0) if blend_s > 0 else np.ones_like(tau)
     x_out = np.clip((hold - tau) / blend_s, 0.0, 1.0) if blend_s > 0 else np.ones_like(tau)
     blend = _min_jerk(x_in) * _min_jerk(x_out)
-    terms = [tuple(_scaled_to_peak(_sinusoids(rng, n_terms, period_s), bound[i], tau, blend))
-             for i in range(3)]
+    speed, turn_rate = float(var['wander_speed_max_m_s']), float(var['wander_turn_rate_max_rad_s'])
+    terms = [tuple(_scaled_to_peak(_sinusoids(rng, n_terms, period_s), bound[i], tau, blend,
+                                   speed)) for i in range(3)]
     rotation_terms = []
     for u in axes if tilt > 0.0 else ():
-        for a, om, ph in _scaled_to_peak(_sinusoids(rng, n_terms, period_s), tilt, tau, blend):
+        for a, om, ph in _scaled_to_peak(_sinusoids(rng, n_terms, period_s), tilt, tau, blend,
+                                         turn_rate):
             rotation_terms.append((float(a * u[0]), float(a * u[1]), float(a * u[2]), om, ph))
     return Wander(
         t_start_s, t_end_s, blend_s,

@@ -85,6 +85,7 @@ def test_wander_stays_within_its_bounds_and_keeps_every_contact_feature(task):
             r0 = matrix_from_quaternion(seg.quaternion_xyzw)
             axes = np.array(w.tilt_axes).reshape(-1, 3)
             reach = {k: 0.0 for k in range(3)}
+            depth_track = {k: [] for k in pressed}
             for t in np.arange(seg.t_reach_s, seg.t_end_s, 0.005):
                 pos, quat, current = plan.setpoint(float(t))
                 assert current is seg
@@ -98,6 +99,7 @@ def test_wander_stays_within_its_bounds_and_keeps_every_contact_feature(task):
                     bound = var['wander_force_fraction'] * seg.force_n[k] / STIFFNESS
                     assert abs(change) <= bound * 1.0002 + 1e-9
                     reach[k] = max(reach[k], abs(change) / bound)
+                    depth_track[k].append(change)
                     # ... and the same vertices (1, 2 or 4) stay the deepest: the CF survives
                     assert int((d[:, k] < d[:, k].min() + FEATURE_TOLERANCE_M).sum()) == count
                 turn = rotation_vector(matrix_from_quaternion(quat) @ r0.T)
@@ -111,25 +113,33 @@ def test_wander_stays_within_its_bounds_and_keeps_every_contact_feature(task):
                     assert np.linalg.norm(residual) < 1e-6 * max(angle, 1e-3)
             hold_s = seg.t_end_s - seg.t_reach_s
             if hold_s >= var['wander_full_hold_s']:
-                # a full hold reaches its force bound (the wander really is there)
-                assert all(reach[k] > 0.95 for k in pressed), (task, seed, seg.cf, reach)
+                # a full hold reaches its force bound (the wander really is there), unless
+                # the speed limit held it back (large forces: ood_heavy)
+                for k in pressed:
+                    speed = np.abs(np.diff(depth_track[k])).max() / 0.005
+                    capped = speed > 0.9 * var['wander_speed_max_m_s']
+                    assert reach[k] > (0.3 if capped else 0.95), (task, seed, seg.cf, reach)
 
 
 def test_wander_blends_in_and_out_smoothly():
-    plan = plan_of('A', 3)
-    for seg in plan.segments:
+    plans = [plan_of('A', seed) for seed in (3, 7)]
+    for plan, seg in [(plan, seg) for plan in plans for seg in plan.segments]:
         if seg.wander is None:
             continue
         for t in (seg.t_reach_s, seg.t_reach_s + 1e-3, seg.t_end_s - 1e-3):
             pos, quat, _ = plan.setpoint(t)
             assert np.allclose(pos, seg.position_m, atol=1e-6, rtol=0)
             assert abs(abs(float(np.dot(quat, seg.quaternion_xyzw))) - 1.0) < 1e-9
-        # a smooth set-point: no step between 1-ms samples beyond a brisk hand's speed
+        # a smooth set-point: no step between 1-ms samples beyond a careful hand's speed
+        # (per axis 0.08 m/s of sliding, plus 0.3 rad/s of turning about a pivot <= 0.13 m away)
         times = np.arange(seg.t_reach_s, seg.t_end_s, 0.001)
         poses = np.array([plan.setpoint(float(t))[0] for t in times])
-        speed = np.linalg.norm(np.diff(poses, axis=0), axis=1) / 0.001
-        assert speed.max() < 0.5
-        assert np.abs(np.diff(speed)).max() / 0.001 < 20.0     # m/s^2
+        velocity = np.diff(poses, axis=0) / 0.001
+        limit = DEFAULT_VARIATION['wander_speed_max_m_s'] + math.sqrt(2) * 0.13 * \
+            DEFAULT_VARIATION['wander_turn_rate_max_rad_s']
+        assert np.abs(velocity).max() < limit * 1.01
+        speed = np.linalg.norm(velocity, axis=1)
+        assert np.abs(np.diff(speed)).max() / 0.001 < 10.0     # m/s^2
 
 
 def test_wobble_axes_from_the_cube_geometry():

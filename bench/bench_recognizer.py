@@ -1,6 +1,6 @@
 """End-to-end latency of the recognizer next to the transport floor, separate processes.
 
-    .venv/bin/python bench/bench_recognizer.py [--model MODEL.npz] [--seconds 10]
+    .venv/bin/python bench/bench_recognizer.py [--model MODEL.npz] [--seconds 10] [--rounds 2]
 
 Three processes per target: this one publishes fri/pose then fri/wrench (same stamp, the
 FRI's order: the wrench completes the pair) at a fixed rate; the target answers; a sink
@@ -13,7 +13,8 @@ with CLOCK_MONOTONIC (``time.monotonic_ns``, one clock for every process on Linu
   ~/contact_formation. A String has no stamp: the k-th CF belongs to the k-th
   ~/log_likelihoods (published right after it with the input stamp; both reliable, in order).
 
-Printed per target and rate: p50/p99 latency, messages lost, and the target's CPU share of
+Relay and recognizer alternate for ``--rounds`` rounds (machine drift hits both), and the
+rounds are pooled. Printed per target, round and rate: p50/p99 latency, messages lost, and the target's CPU share of
 one core (utime + stime from /proc/<pid>/stat over the measured window). Targets: the
 recognizer adds <= 0.2 ms at p50 over the relay; no loss at 1 kHz; <= 10 % of a core at
 100 Hz. Without --model it fits a 7-CF model on synthetic data (12-D, 3 components, full).
@@ -194,12 +195,49 @@ def answers(target: str, data) -> tuple[np.ndarray, np.ndarray, bool]:
     return ll_stamp[:k], cf_ns[:k], len(cf_ns) != len(ll_stamp)
 
 
+def measure_target(source: Source, target: str, command: list[str], args, round_: int,
+                   sink_file: Path) -> list[dict]:
+    """Start the target and a sink, stream at every rate, return one row per rate."""
+    sink = subprocess.Popen([sys.executable, __file__, '--sink', str(sink_file)])
+    process = subprocess.Popen(command)
+    phases = []
+    stamp0 = (1 + round_) * 10 ** 15 + (10 ** 14 if target == 'recognizer' else 0)
+    try:
+        source.wait_for(target)
+        source.stream(100.0, 200, stamp0)  # warm-up, not measured
+        for k, rate in enumerate(args.rates):
+            n = int(rate * args.seconds)
+            ticks0, wall0 = cpu_ticks(process.pid), time.monotonic()
+            sent = source.stream(rate, n, stamp0 + (k + 1) * 10 ** 12)
+            ticks1, wall1 = cpu_ticks(process.pid), time.monotonic()
+            time.sleep(0.5)  # answers in flight
+            phases.append((rate, sent, 100.0 * (ticks1 - ticks0) / CLK_TCK / (wall1 - wall0)))
+    finally:
+        for child in (process, sink):
+            child.send_signal(signal.SIGINT)
+            child.wait(timeout=20)
+    stamps, arrived_ns, mismatched = answers(target, np.load(sink_file))
+    rows = []
+    for rate, sent, cpu in phases:
+        lat_ms = np.array([(t - sent[s]) * 1e-6 for s, t in zip(stamps.tolist(),
+                                                                arrived_ns.tolist())
+                           if s in sent])
+        rows.append({'target': target, 'round': round_ + 1, 'rate_hz': rate,
+                     'sent': len(sent), 'received': lat_ms.size, 'lost': len(sent) - lat_ms.size,
+                     'p50_ms': float(np.percentile(lat_ms, 50)),
+                     'p99_ms': float(np.percentile(lat_ms, 99)),
+                     'cpu_pct': cpu, 'mismatched': mismatched, 'latency_ms': lat_ms})
+    return rows
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--model', type=Path, help='model file (default: a synthetic 7-CF one)')
     parser.add_argument('--seconds', type=float, default=10.0,
                         help='measured seconds per target and rate (default: %(default)s)')
     parser.add_argument('--rates', type=float, nargs='+', default=[100.0, 1000.0])
+    parser.add_argument('--rounds', type=int, default=2,
+                        help='relay/recognizer alternations, pooled (default: %(default)s)')
     parser.add_argument('--relay', action='store_true', help=argparse.SUPPRESS)
     parser.add_argument('--sink', type=Path, help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -219,64 +257,51 @@ def main() -> int:
     rclpy.init()
     node = rclpy.create_node('bench_source')
     source = Source(node)
-    rows = []
-    stamp0 = 1_000_000_000_000
+    rows: list[dict] = []
     try:
-        for target, command in targets.items():
-            sink_file = Path(tmp.name) / f'{target}_sink.npz'
-            sink = subprocess.Popen([sys.executable, __file__, '--sink', str(sink_file)])
-            process = subprocess.Popen(command)
-            phases = []
-            try:
-                source.wait_for(target)
-                source.stream(100.0, 200, stamp0)  # warm-up, not measured
-                stamp0 += 10 ** 11
-                for rate in args.rates:
-                    n = int(rate * args.seconds)
-                    ticks0, wall0 = cpu_ticks(process.pid), time.monotonic()
-                    sent = source.stream(rate, n, stamp0)
-                    ticks1, wall1 = cpu_ticks(process.pid), time.monotonic()
-                    time.sleep(0.5)  # answers in flight
-                    phases.append((rate, sent, 100.0 * (ticks1 - ticks0) / CLK_TCK
-                                   / (wall1 - wall0)))
-                    stamp0 += 10 ** 11
-            finally:
-                for child in (process, sink):
-                    child.send_signal(signal.SIGINT)
-                    child.wait(timeout=20)
-            stamps, arrived_ns, mismatched = answers(target, np.load(sink_file))
-            for rate, sent, cpu in phases:
-                lat_ms = np.array([(t - sent[s]) * 1e-6 for s, t in zip(stamps.tolist(),
-                                                                        arrived_ns.tolist())
-                                   if s in sent])
-                rows.append({'target': target, 'rate_hz': rate, 'sent': len(sent),
-                             'received': lat_ms.size, 'lost': len(sent) - lat_ms.size,
-                             'p50_ms': float(np.percentile(lat_ms, 50)),
-                             'p99_ms': float(np.percentile(lat_ms, 99)),
-                             'cpu_pct': cpu, 'mismatched': mismatched})
+        for round_ in range(args.rounds):  # relay, recognizer, relay, ...: drift hits both
+            for target, command in targets.items():
+                rows += measure_target(source, target, command, args, round_,
+                                       Path(tmp.name) / f'{target}_{round_}_sink.npz')
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
         tmp.cleanup()
 
     load = os.getloadavg()
-    print(f'model: {"synthetic 7-CF" if args.model is None else model}  '
-          f'{args.seconds:g} s per row; separate processes, Fast DDS, {os.cpu_count()} cores, '
-          f'load average {load[0]:.2f}; publisher late {source.late} times')
-    print(f'{"target":<11} {"rate_hz":>8} {"sent":>6} {"recv":>6} {"lost":>5} '
+    print(f'model: {"synthetic 7-CF" if args.model is None else model}; {args.rounds} rounds '
+          f'x {args.seconds:g} s per target and rate; separate processes, Fast DDS, '
+          f'{os.cpu_count()} cores, load average {load[0]:.2f}; publisher late {source.late} '
+          'times')
+    print(f'{"target":<11} {"round":>5} {"rate_hz":>8} {"sent":>6} {"recv":>6} {"lost":>5} '
           f'{"p50_ms":>7} {"p99_ms":>7} {"cpu_%core":>9}')
-    for r in rows:
-        flag = '  (CF/ll counts differ)' if r['mismatched'] else ''
-        print(f'{r["target"]:<11} {r["rate_hz"]:>8.0f} {r["sent"]:>6} {r["received"]:>6} '
-              f'{r["lost"]:>5} {r["p50_ms"]:>7.3f} {r["p99_ms"]:>7.3f} '
-              f'{r["cpu_pct"]:>9.1f}{flag}')
+    pooled = []
     for rate in args.rates:
-        relay = next(r for r in rows if r['target'] == 'relay' and r['rate_hz'] == rate)
-        rec = next(r for r in rows if r['target'] == 'recognizer' and r['rate_hz'] == rate)
+        for target in targets:
+            mine = [r for r in rows if r['target'] == target and r['rate_hz'] == rate]
+            lat = np.concatenate([r['latency_ms'] for r in mine])
+            pooled.append({'target': target, 'round': 'all', 'rate_hz': rate,
+                           'sent': sum(r['sent'] for r in mine),
+                           'received': sum(r['received'] for r in mine),
+                           'lost': sum(r['lost'] for r in mine),
+                           'p50_ms': float(np.percentile(lat, 50)),
+                           'p99_ms': float(np.percentile(lat, 99)),
+                           'cpu_pct': float(np.median([r['cpu_pct'] for r in mine])),
+                           'mismatched': any(r['mismatched'] for r in mine)})
+            for r in mine + [pooled[-1]]:
+                flag = '  (CF/ll counts differ)' if r['mismatched'] else ''
+                print(f'{r["target"]:<11} {r["round"]:>5} {r["rate_hz"]:>8.0f} {r["sent"]:>6} '
+                      f'{r["received"]:>6} {r["lost"]:>5} {r["p50_ms"]:>7.3f} '
+                      f'{r["p99_ms"]:>7.3f} {r["cpu_pct"]:>9.1f}{flag}')
+    print('all rounds pooled (CPU: median of the rounds):')
+    for rate in args.rates:
+        relay, rec = (next(r for r in pooled if r['target'] == t and r['rate_hz'] == rate)
+                      for t in ('relay', 'recognizer'))
         print(f'{rate:>6.0f} Hz: recognizer adds {rec["p50_ms"] - relay["p50_ms"]:+.3f} ms '
               f'at p50, {rec["p99_ms"] - relay["p99_ms"]:+.3f} ms at p99 over the relay '
-              f'(target <= +0.2 ms at p50); lost {rec["lost"]} of {rec["sent"]}; '
-              f'CPU {rec["cpu_pct"]:.1f} % of a core (relay {relay["cpu_pct"]:.1f} %)')
+              f'(target <= +0.2 ms at p50); lost {rec["lost"]} of {rec["sent"]} (target 0 at '
+              f'1 kHz); CPU {rec["cpu_pct"]:.1f} % of a core (relay {relay["cpu_pct"]:.1f} %; '
+              'target <= 10 % at 100 Hz)')
     return 0
 
 

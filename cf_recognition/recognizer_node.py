@@ -94,11 +94,9 @@ class Param:
         desc = ParameterDescriptor(name=self.name, description=self.description,
                                    read_only=self.read_only,
                                    additional_constraints=constraints)
-        if self.range is not None:
+        if self.range is not None:  # numbers only (int or float defaults)
             low, high = self.range
-            if isinstance(self.default, bool):
-                pass
-            elif isinstance(self.default, int):
+            if isinstance(self.default, int):
                 desc.integer_range = [IntegerRange(from_value=int(low), to_value=int(high),
                                                    step=1)]
             else:

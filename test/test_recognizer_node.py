@@ -287,7 +287,9 @@ def test_stream_gives_the_offline_predictions_sample_for_sample(harness, models,
     predicted, log_likelihoods, model = offline(models['a'], stream_a)
     assert len(set(predicted)) >= 3, 'the test stream should exercise several CFs'
     assert (predicted != stream_a.labels).any(), 'overlapping CFs: some offline errors expected'
-    peer = harness(models['a'])
+    # A generous stale timeout: the OK level checked below must not depend on how soon the
+    # next /diagnostics comes on a busy machine.
+    peer = harness(models['a'], stale_timeout_s=10.0)
     cfs = peer.feed(stream_a, range(len(stream_a)))
     assert cfs == list(predicted)
     # Per-CF values, labelled, stamped with the input stamp; posterior sums to one.

@@ -70,6 +70,12 @@ INVALID_REASONS = (INVALID_NON_FINITE, INVALID_ZERO_QUATERNION, INVALID_UNNORMAL
                    INVALID_MALFORMED)
 MISSING_MODEL = ('parameter model_path is empty: pass --ros-args -p model_path:=MODEL.npz '
                  '(a model written by `cf-recognition train`)')
+#: dwell time of the smoothing HMM when neither the parameter nor the model gives one (the
+#: evaluator's default too)
+DEFAULT_DWELL_TIME_S = 2.0
+#: the HMM's nominal rate; irrelevant to the result, as every step is taken over the real
+#: stamp gap (``elapsed_s``), and the transition over a gap depends on the gap only
+_HMM_NOMINAL_RATE_HZ = 100.0
 #: per-sample processing times kept for the latency percentiles
 LATENCY_WINDOW = 4096
 
@@ -126,10 +132,9 @@ PARAMETERS: tuple[Param, ...] = (
     Param('publish_values', True, 'Also publish ~/log_likelihoods and ~/posterior.'),
     Param('smoothing', 'none', "Temporal smoothing of the posterior: 'none' or 'hmm' (a sticky "
           'HMM over the CFs).', choices=SMOOTHING_CHOICES),
-    Param('dwell_time_s', 0.2, 'Expected time in one CF, for smoothing=hmm (s).',
-          range=(0.001, 3600.0)),
-    Param('sample_rate_hz', 100.0, 'Rate of the paired samples, for smoothing=hmm (Hz).',
-          range=(0.1, 100000.0)),
+    Param('dwell_time_s', 0.0, 'Expected time a CF lasts, for smoothing=hmm (s); 0 = the '
+          "model's (the mean CF duration in its training data, stored by the trainer), or "
+          f'{DEFAULT_DWELL_TIME_S:g} s if it has none.', range=(0.0, 3600.0)),
     Param('reject_unknown', False, "Publish 'unknown' when no CF explains the sample (needs a "
           'model with rejection thresholds).'),
     Param('diagnostics_period_s', 1.0, 'Period of the /diagnostics status (s).',
@@ -140,8 +145,7 @@ PARAMETERS: tuple[Param, ...] = (
 PARAMETER_DEFAULTS = {p.name: p.default for p in PARAMETERS}
 _BY_NAME = {p.name: p for p in PARAMETERS}
 #: parameters whose change needs a new recognition engine (model or its post-processing)
-_ENGINE_PARAMETERS = ('model_path', 'smoothing', 'dwell_time_s', 'sample_rate_hz',
-                      'reject_unknown')
+_ENGINE_PARAMETERS = ('model_path', 'smoothing', 'dwell_time_s', 'reject_unknown')
 
 
 def validate_settings(settings: dict[str, Any]) -> None:
@@ -172,7 +176,7 @@ class Engine:
         self.transform_one = model.extractor.transform_one
         self.log_likelihoods_one = model.classifier.log_likelihoods_one
         self.log_prior = np.asarray(model.classifier.log_priors_, dtype=float).tolist()
-        self.smoother = _make_smoother(settings, len(self.labels))
+        self.smoother = _make_smoother(settings, model)
         #: stamp of the last smoothed sample: the HMM steps over the real gap between samples
         self.last_stamp_ns: int | None = None
         self.is_unknown = (_unknown_test(model.classifier, len(self.labels))
@@ -198,11 +202,15 @@ class Engine:
         return Engine(self.model, self.path, settings)
 
 
-def _make_smoother(settings: dict[str, Any], n_cf: int) -> StickyHMM | None:
+def _make_smoother(settings: dict[str, Any], model) -> StickyHMM | None:
+    """The sticky HMM of smoothing='hmm' (started from the model's priors, as the evaluator)."""
     if settings['smoothing'] == 'none':
         return None
-    return StickyHMM(n_cf, dwell_time_s=settings['dwell_time_s'],
-                     sample_rate_hz=settings['sample_rate_hz'])
+    dwell_s = (settings['dwell_time_s'] or model.metadata.get('dwell_time_s')
+               or DEFAULT_DWELL_TIME_S)
+    return StickyHMM(len(model.labels), dwell_time_s=float(dwell_s),
+                     sample_rate_hz=_HMM_NOMINAL_RATE_HZ,
+                     initial=model.classifier.log_priors_)
 
 
 def _unknown_test(classifier, n_cf: int):
@@ -356,6 +364,9 @@ class RecognizerNode(Node):
         else:
             elapsed_s = (None if engine.last_stamp_ns is None
                          else (stamp_ns - engine.last_stamp_ns) * 1e-9)
+            if elapsed_s is not None and elapsed_s < 0.0:  # the source restarted: start over
+                engine.smoother.reset()
+                elapsed_s = None
             engine.last_stamp_ns = stamp_ns
             log_post = engine.smoother.update(log_likelihood, elapsed_s=elapsed_s).tolist()
         best = max(log_post)
@@ -528,6 +539,8 @@ class RecognizerNode(Node):
             ('latency_p50_ms', f'{p50:.4f}'),
             ('latency_p99_ms', f'{p99:.4f}'),
             ('smoothing', self._settings['smoothing']),
+            ('dwell_time_s', 'n/a' if engine.smoother is None
+             else f'{engine.smoother.dwell_time_s:g}'),
             ('reject_unknown', self._settings['reject_unknown']),
             ('reloads', self.reloads),
             ('reload_failures', self.reload_failures),

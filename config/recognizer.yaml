@@ -23,8 +23,9 @@ recognizer:
     publish_values: true
     # Temporal smoothing: 'none' (the paper: every sample on its own) or 'hmm'.
     smoothing: 'none'
-    dwell_time_s: 0.2
-    sample_rate_hz: 100.0
+    # Expected time a CF lasts, for 'hmm' (s); 0 = the model's (mean CF duration in its
+    # training data), or 2 s if it has none.
+    dwell_time_s: 0.0
     # Publish 'unknown' when no CF explains the sample (model with rejection thresholds).
     reject_unknown: false
     # Period of the /diagnostics status (s, read_only).

@@ -94,7 +94,7 @@ def fit_and_save(path: Path, labels: tuple[str, ...], seed: int,
                               rejection_quantile=rejection_quantile).fit(features, train.labels)
     model_io.save_model(model_io.CFModel(classifier=classifier, extractor=extractor,
                                          metadata={'source': 'test_recognizer_node',
-                                                   'seed': seed}), path)
+                                                   'seed': seed, 'dwell_time_s': 0.3}), path)
     return path
 
 
@@ -465,13 +465,18 @@ def test_bad_parameter_changes_are_refused(harness, models, name, value, message
     assert peer.node.get_parameter(name).value == before
 
 
-def test_hmm_smoothing_follows_the_offline_filter(harness, models, stream_a):
+@pytest.mark.parametrize('dwell_time_s', [0.0, 0.05])
+def test_hmm_smoothing_follows_the_offline_filter(harness, models, stream_a, dwell_time_s):
+    """0 takes the model's dwell time (the trainer's metadata), as the evaluator does."""
     smoothing = pytest.importorskip('cf_recognition.smoothing')
     _, log_likelihoods, model = offline(models['a'], stream_a)
-    hmm = smoothing.StickyHMM(len(model.labels), dwell_time_s=0.3, sample_rate_hz=100.0)
+    assert model.metadata['dwell_time_s'] == 0.3
+    hmm = smoothing.StickyHMM(len(model.labels), dwell_time_s=dwell_time_s or 0.3,
+                              sample_rate_hz=100.0, initial=model.classifier.log_priors_)
     log_post = hmm.filter(log_likelihoods)
     expected = [model.labels[i] for i in log_post.argmax(axis=1)]
-    peer = harness(models['a'], smoothing='hmm', dwell_time_s=0.3, sample_rate_hz=100.0)
+    assert expected != list(offline(models['a'], stream_a)[0]), 'smoothing should matter'
+    peer = harness(models['a'], smoothing='hmm', dwell_time_s=dwell_time_s)
     assert peer.feed(stream_a, range(len(stream_a))) == expected
     posterior = np.array([list(labelled_values_to_dict(m).values()) for m in peer.posteriors])
     np.testing.assert_allclose(posterior, np.exp(log_post), rtol=1e-5, atol=1e-6)

@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import os
 import signal
+import struct
 import subprocess
 import sys
 import tempfile
@@ -43,7 +44,7 @@ from rclpy.executors import ExternalShutdownException  # noqa: E402
 from rclpy.qos import QoSProfile, qos_profile_sensor_data  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
 
-from cf_recognition.ros_convert import pose_stamped, stamp_to_ns, wrench_stamped  # noqa: E402
+from cf_recognition.ros_convert import pose_stamped, wrench_stamped  # noqa: E402
 
 CLK_TCK = os.sysconf('SC_CLK_TCK')
 #: subscription depth of relay and recognizer alike (the recognizer's qos_depth)
@@ -105,25 +106,33 @@ def run_relay() -> int:
     return 0
 
 
+def _stamp_ns(buf: bytes) -> int:
+    sec, nanosec = struct.unpack_from('<iI', buf, 4)
+    return sec * 1_000_000_000 + nanosec
+
+
 def run_sink(out: Path) -> int:
     """Record answer arrival times (and stamps) until SIGINT, then write them to ``out``."""
     rclpy.init()
     node = rclpy.create_node('bench_sink')
     relay_ns, relay_stamp, cf_ns, ll_stamp = [], [], [], []
 
-    def on_relay(msg: WrenchStamped) -> None:
+    # Raw subscriptions: the sink only needs arrival times and stamps (header.stamp sits right
+    # after the 4-byte CDR header), so its cost is the same small one for both targets.
+    def on_relay(buf: bytes) -> None:
         relay_ns.append(time.monotonic_ns())
-        relay_stamp.append(stamp_to_ns(msg.header.stamp))
+        relay_stamp.append(_stamp_ns(buf))
 
-    def on_cf(msg: String) -> None:
+    def on_cf(buf: bytes) -> None:
         cf_ns.append(time.monotonic_ns())
 
-    def on_ll(msg: DiagnosticArray) -> None:
-        ll_stamp.append(stamp_to_ns(msg.header.stamp))
+    def on_ll(buf: bytes) -> None:
+        ll_stamp.append(_stamp_ns(buf))
 
-    node.create_subscription(WrenchStamped, 'relay/wrench', on_relay, 1000)
-    node.create_subscription(String, 'recognizer/contact_formation', on_cf, 1000)
-    node.create_subscription(DiagnosticArray, 'recognizer/log_likelihoods', on_ll, 1000)
+    node.create_subscription(WrenchStamped, 'relay/wrench', on_relay, 1000, raw=True)
+    node.create_subscription(String, 'recognizer/contact_formation', on_cf, 1000, raw=True)
+    node.create_subscription(DiagnosticArray, 'recognizer/log_likelihoods', on_ll, 1000,
+                             raw=True)
     _spin(node)
     np.savez(out, relay_ns=np.array(relay_ns, np.int64), relay_stamp=np.array(relay_stamp,
              np.int64), cf_ns=np.array(cf_ns, np.int64), ll_stamp=np.array(ll_stamp, np.int64))

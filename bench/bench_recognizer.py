@@ -14,7 +14,8 @@ with CLOCK_MONOTONIC (``time.monotonic_ns``, one clock for every process on Linu
   ~/log_likelihoods (published right after it with the input stamp; both reliable, in order).
 
 Relay and recognizer alternate for ``--rounds`` rounds (machine drift hits both), and the
-rounds are pooled. Printed per target, round and rate: p50/p99 latency, messages lost, and the target's CPU share of
+rounds are pooled. Printed per target, round and rate: p50/p99 latency, the recognizer's own callback
+processing p50/p99 (from its /diagnostics, last 4096 samples), messages lost, and the target's CPU share of
 one core (utime + stime from /proc/<pid>/stat over the measured window). Targets: the
 recognizer adds <= 0.2 ms at p50 over the relay; no loss at 1 kHz; <= 10 % of a core at
 100 Hz. Without --model it fits a 7-CF model on synthetic data (12-D, 3 components, full).
@@ -133,9 +134,21 @@ def run_sink(out: Path) -> int:
     node.create_subscription(String, 'recognizer/contact_formation', on_cf, 1000, raw=True)
     node.create_subscription(DiagnosticArray, 'recognizer/log_likelihoods', on_ll, 1000,
                              raw=True)
+    # The recognizer's own view: callback processing p50/p99 (last LATENCY_WINDOW samples).
+    in_node: list[tuple[int, float, float]] = []
+
+    def on_diagnostics(msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            values = {kv.key: kv.value for kv in status.values}
+            if 'latency_p50_ms' in values and values['latency_p50_ms'] != 'nan':
+                in_node.append((time.monotonic_ns(), float(values['latency_p50_ms']),
+                                float(values['latency_p99_ms'])))
+
+    node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 10)
     _spin(node)
     np.savez(out, relay_ns=np.array(relay_ns, np.int64), relay_stamp=np.array(relay_stamp,
-             np.int64), cf_ns=np.array(cf_ns, np.int64), ll_stamp=np.array(ll_stamp, np.int64))
+             np.int64), cf_ns=np.array(cf_ns, np.int64), ll_stamp=np.array(ll_stamp, np.int64),
+             in_node=np.array(in_node, dtype=float).reshape(-1, 3))
     return 0
 
 
@@ -219,15 +232,20 @@ def measure_target(source: Source, target: str, command: list[str], args, round_
             ticks0, wall0 = cpu_ticks(process.pid), time.monotonic()
             sent = source.stream(rate, n, stamp0 + (k + 1) * 10 ** 12)
             ticks1, wall1 = cpu_ticks(process.pid), time.monotonic()
-            time.sleep(0.5)  # answers in flight
-            phases.append((rate, sent, 100.0 * (ticks1 - ticks0) / CLK_TCK / (wall1 - wall0)))
+            time.sleep(1.2)  # answers in flight, and one /diagnostics covering this phase
+            phases.append((rate, sent, 100.0 * (ticks1 - ticks0) / CLK_TCK / (wall1 - wall0),
+                           time.monotonic_ns()))
     finally:
         for child in (process, sink):
             child.send_signal(signal.SIGINT)
             child.wait(timeout=20)
-    stamps, arrived_ns, mismatched = answers(target, np.load(sink_file))
+    data = np.load(sink_file)
+    stamps, arrived_ns, mismatched = answers(target, data)
+    in_node = data['in_node']
     rows = []
-    for rate, sent, cpu in phases:
+    for rate, sent, cpu, end_ns in phases:
+        before = in_node[in_node[:, 0] <= end_ns] if in_node.size else in_node
+        node_p50, node_p99 = (before[-1, 1], before[-1, 2]) if len(before) else (np.nan,) * 2
         lat_ms = np.array([(t - sent[s]) * 1e-6 for s, t in zip(stamps.tolist(),
                                                                 arrived_ns.tolist())
                            if s in sent])
@@ -235,7 +253,8 @@ def measure_target(source: Source, target: str, command: list[str], args, round_
                      'sent': len(sent), 'received': lat_ms.size, 'lost': len(sent) - lat_ms.size,
                      'p50_ms': float(np.percentile(lat_ms, 50)),
                      'p99_ms': float(np.percentile(lat_ms, 99)),
-                     'cpu_pct': cpu, 'mismatched': mismatched, 'latency_ms': lat_ms})
+                     'cpu_pct': cpu, 'mismatched': mismatched, 'latency_ms': lat_ms,
+                     'node_p50_ms': node_p50, 'node_p99_ms': node_p99})
     return rows
 
 
@@ -283,7 +302,7 @@ def main() -> int:
           f'{os.cpu_count()} cores, load average {load[0]:.2f}; publisher late {source.late} '
           'times')
     print(f'{"target":<11} {"round":>5} {"rate_hz":>8} {"sent":>6} {"recv":>6} {"lost":>5} '
-          f'{"p50_ms":>7} {"p99_ms":>7} {"cpu_%core":>9}')
+          f'{"p50_ms":>7} {"p99_ms":>7} {"cpu_%core":>9}  in-node p50/p99 ms')
     pooled = []
     for rate in args.rates:
         for target in targets:
@@ -296,12 +315,16 @@ def main() -> int:
                            'p50_ms': float(np.percentile(lat, 50)),
                            'p99_ms': float(np.percentile(lat, 99)),
                            'cpu_pct': float(np.median([r['cpu_pct'] for r in mine])),
+                           'node_p50_ms': float(np.median([r['node_p50_ms'] for r in mine])),
+                           'node_p99_ms': float(np.median([r['node_p99_ms'] for r in mine])),
                            'mismatched': any(r['mismatched'] for r in mine)})
             for r in mine + [pooled[-1]]:
                 flag = '  (CF/ll counts differ)' if r['mismatched'] else ''
+                node = ('' if np.isnan(r['node_p50_ms'])
+                        else f'  {r["node_p50_ms"]:.3f}/{r["node_p99_ms"]:.3f}')
                 print(f'{r["target"]:<11} {r["round"]:>5} {r["rate_hz"]:>8.0f} {r["sent"]:>6} '
                       f'{r["received"]:>6} {r["lost"]:>5} {r["p50_ms"]:>7.3f} '
-                      f'{r["p99_ms"]:>7.3f} {r["cpu_pct"]:>9.1f}{flag}')
+                      f'{r["p99_ms"]:>7.3f} {r["cpu_pct"]:>9.1f}{node}{flag}')
     print('all rounds pooled (CPU: median of the rounds):')
     for rate in args.rates:
         relay, rec = (next(r for r in pooled if r['target'] == t and r['rate_hz'] == rate)

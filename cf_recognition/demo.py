@@ -24,6 +24,12 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from cf_recognition.errors import CFRecognitionError
+
+class DemoError(CFRecognitionError):
+    """The live part of the demo could not run (a node died, no sample arrived)."""
+
+
 HELP = ('the main job end to end: simulate a training run, train, then run the simulator '
         'and recognizer nodes live over DDS and report the live CSR')
 
@@ -188,13 +194,16 @@ def _live(args, model: Path, live_bag: Path, logs: Path) -> tuple[LiveScore, dic
     from geometry_msgs.msg import WrenchStamped
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import qos_profile_sensor_data
+    from rclpy.signals import SignalHandlerOptions
     from std_msgs.msg import String
 
     env = dict(os.environ)
     children = _Children(logs, env)
     score = LiveScore()
     context = rclpy.context.Context()
-    rclpy.init(context=context)
+    # rclpy's own SIGINT handler would shut the context down under the executor; here Ctrl-C
+    # must reach the loop as KeyboardInterrupt so the children are stopped in order.
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node('cf_demo_monitor', context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
@@ -237,10 +246,10 @@ def _live(args, model: Path, live_bag: Path, logs: Path) -> tuple[LiveScore, dic
             now = clock()
             dead = children.dead()
             if dead:
-                raise RuntimeError(f'{", ".join(dead)} exited early: see {logs}')
+                raise DemoError(f'{", ".join(dead)} exited early: see {logs}')
             if score.first_truth_wall is None:
                 if now - start > FIRST_SAMPLE_TIMEOUT_S:
-                    raise RuntimeError(
+                    raise DemoError(
                         f'no sample from the simulator within {FIRST_SAMPLE_TIMEOUT_S:.0f} s: '
                         f'see {logs} (DDS discovery: check ROS_DOMAIN_ID and '
                         'ROS_AUTOMATIC_DISCOVERY_RANGE)')
@@ -309,7 +318,7 @@ def run(args: argparse.Namespace) -> int:
     shutil.rmtree(live_bag, ignore_errors=True)
     try:
         score, codes, pids, interrupted = _live(args, model, live_bag, logs)
-    except RuntimeError as err:
+    except DemoError as err:
         print(f'demo: {err}', file=sys.stderr)
         return 1
 

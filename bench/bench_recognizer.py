@@ -10,15 +10,18 @@ with CLOCK_MONOTONIC (``time.monotonic_ns``, one clock for every process on Linu
 - ``relay``: a plain rclpy node that republishes each WrenchStamped on relay/wrench (two
   transport hops, no work: the floor); it also subscribes fri/pose, as the recognizer does;
 - ``recognizer``: ``python -m cf_recognition.recognizer_node``; the answer is
-  ~/contact_formation. A String has no stamp: the k-th CF belongs to the k-th
-  ~/log_likelihoods (published right after it with the input stamp; both reliable, in order).
+  ~/contact_formation. A String has no stamp: CFs arrive reliably and in order, so the k-th
+  CF of a phase belongs to the k-th sample sent, exact when none was lost (a phase with loss
+  reports the loss, no latency). ``--stamps-from-ll`` aligns by the stamps of
+  ~/log_likelihoods instead (then the sink takes two messages per sample from it).
 
-Relay and recognizer alternate for ``--rounds`` rounds (machine drift hits both), and the
-rounds are pooled. Printed per target, round and rate: p50/p99 latency, the recognizer's own callback
-processing p50/p99 (from its /diagnostics, last 4096 samples), messages lost, and the target's CPU share of
-one core (utime + stime from /proc/<pid>/stat over the measured window). Targets: the
-recognizer adds <= 0.2 ms at p50 over the relay; no loss at 1 kHz; <= 10 % of a core at
-100 Hz. Without --model it fits a 7-CF model on synthetic data (12-D, 3 components, full).
+Relay and recognizer alternate for ``--rounds`` rounds (machine drift hits both) and the
+rounds are pooled. Printed per target, round and rate: p50/p99 latency, messages lost, the
+target's CPU share of one core (utime + stime from /proc/<pid>/stat over the measured
+window) and the recognizer's own callback processing p50/p99 (its /diagnostics, last 4096
+samples). Targets: the recognizer adds <= 0.2 ms at p50 over the relay; no loss at 1 kHz;
+<= 10 % of a core at 100 Hz. Without --model it fits a 7-CF model on synthetic data (12-D,
+3 components, full covariances).
 """
 from __future__ import annotations
 
@@ -112,7 +115,7 @@ def _stamp_ns(buf: bytes) -> int:
     return sec * 1_000_000_000 + nanosec
 
 
-def run_sink(out: Path) -> int:
+def run_sink(out: Path, with_ll: bool) -> int:
     """Record answer arrival times (and stamps) until SIGINT, then write them to ``out``."""
     rclpy.init()
     node = rclpy.create_node('bench_sink')
@@ -132,8 +135,9 @@ def run_sink(out: Path) -> int:
 
     node.create_subscription(WrenchStamped, 'relay/wrench', on_relay, 1000, raw=True)
     node.create_subscription(String, 'recognizer/contact_formation', on_cf, 1000, raw=True)
-    node.create_subscription(DiagnosticArray, 'recognizer/log_likelihoods', on_ll, 1000,
-                             raw=True)
+    if with_ll:
+        node.create_subscription(DiagnosticArray, 'recognizer/log_likelihoods', on_ll, 1000,
+                                 raw=True)
     # The recognizer's own view: callback processing p50/p99 (last LATENCY_WINDOW samples).
     in_node: list[tuple[int, float, float]] = []
 
@@ -142,13 +146,14 @@ def run_sink(out: Path) -> int:
             values = {kv.key: kv.value for kv in status.values}
             if 'latency_p50_ms' in values and values['latency_p50_ms'] != 'nan':
                 in_node.append((time.monotonic_ns(), float(values['latency_p50_ms']),
-                                float(values['latency_p99_ms'])))
+                                float(values['latency_p99_ms']), float(values['processed']),
+                                float(values['unpaired']), float(values['invalid'])))
 
     node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 10)
     _spin(node)
     np.savez(out, relay_ns=np.array(relay_ns, np.int64), relay_stamp=np.array(relay_stamp,
              np.int64), cf_ns=np.array(cf_ns, np.int64), ll_stamp=np.array(ll_stamp, np.int64),
-             in_node=np.array(in_node, dtype=float).reshape(-1, 3))
+             in_node=np.array(in_node, dtype=float).reshape(-1, 6))
     return 0
 
 
@@ -208,52 +213,80 @@ class Source:
         raise RuntimeError(f'{target} or the sink never appeared on {topic}')
 
 
-def answers(target: str, data) -> tuple[np.ndarray, np.ndarray, bool]:
-    """(stamp_ns, arrival_ns) of every answer; and whether CF/ll counts disagreed."""
-    if target == 'relay':
-        return data['relay_stamp'], data['relay_ns'], False
-    cf_ns, ll_stamp = data['cf_ns'], data['ll_stamp']
-    k = min(len(cf_ns), len(ll_stamp))
-    return ll_stamp[:k], cf_ns[:k], len(cf_ns) != len(ll_stamp)
+def latencies_ms(target: str, data, sent: dict[int, int], begin_ns: int, end_ns: int,
+                 stamps_from_ll: bool) -> tuple[np.ndarray, int, str]:
+    """Latencies (ms) of one phase's answers, the number received, and a note.
+
+    relay: by stamp. recognizer: the k-th CF of the phase (CFs arrive reliably and in order)
+    belongs to the k-th sample sent, which is exact when none was lost; with loss the CFs
+    cannot be aligned (note says so) unless the sink also took ~/log_likelihoods' stamps.
+    """
+    if target == 'relay' or stamps_from_ll:
+        if target == 'relay':
+            stamps, arrived = data['relay_stamp'], data['relay_ns']
+            note = ''
+        else:
+            k = min(len(data['cf_ns']), len(data['ll_stamp']))
+            stamps, arrived = data['ll_stamp'][:k], data['cf_ns'][:k]
+            note = '' if len(data['cf_ns']) == len(data['ll_stamp']) else 'CF/ll counts differ'
+        lat = np.array([(t - sent[s]) * 1e-6 for s, t in zip(stamps.tolist(), arrived.tolist())
+                        if s in sent])
+        return lat, lat.size, note
+    arrived = data['cf_ns'][(data['cf_ns'] >= begin_ns) & (data['cf_ns'] < end_ns)]
+    if arrived.size != len(sent):
+        return np.full(1, np.nan), int(arrived.size), 'lost: CFs not aligned'
+    return (arrived - np.fromiter(sent.values(), np.int64)) * 1e-6, int(arrived.size), ''
 
 
 def measure_target(source: Source, target: str, command: list[str], args, round_: int,
                    sink_file: Path) -> list[dict]:
     """Start the target and a sink, stream at every rate, return one row per rate."""
-    sink = subprocess.Popen([sys.executable, __file__, '--sink', str(sink_file)])
+    sink = subprocess.Popen([sys.executable, __file__, '--sink', str(sink_file)]
+                            + (['--sink-ll'] if args.stamps_from_ll else []))
     process = subprocess.Popen(command)
     phases = []
     stamp0 = (1 + round_) * 10 ** 15 + (10 ** 14 if target == 'recognizer' else 0)
     try:
         source.wait_for(target)
         source.stream(100.0, 200, stamp0)  # warm-up, not measured
+        time.sleep(1.2)  # its answers in, and a /diagnostics after it
         for k, rate in enumerate(args.rates):
             n = int(rate * args.seconds)
+            begin_ns = time.monotonic_ns()
             ticks0, wall0 = cpu_ticks(process.pid), time.monotonic()
             sent = source.stream(rate, n, stamp0 + (k + 1) * 10 ** 12)
             ticks1, wall1 = cpu_ticks(process.pid), time.monotonic()
             time.sleep(1.2)  # answers in flight, and one /diagnostics covering this phase
             phases.append((rate, sent, 100.0 * (ticks1 - ticks0) / CLK_TCK / (wall1 - wall0),
-                           time.monotonic_ns()))
+                           begin_ns, time.monotonic_ns()))
     finally:
         for child in (process, sink):
             child.send_signal(signal.SIGINT)
             child.wait(timeout=20)
     data = np.load(sink_file)
-    stamps, arrived_ns, mismatched = answers(target, data)
     in_node = data['in_node']
     rows = []
-    for rate, sent, cpu, end_ns in phases:
+    for rate, sent, cpu, begin_ns, end_ns in phases:
         before = in_node[in_node[:, 0] <= end_ns] if in_node.size else in_node
+        at_begin = in_node[in_node[:, 0] <= begin_ns] if in_node.size else in_node
         node_p50, node_p99 = (before[-1, 1], before[-1, 2]) if len(before) else (np.nan,) * 2
-        lat_ms = np.array([(t - sent[s]) * 1e-6 for s, t in zip(stamps.tolist(),
-                                                                arrived_ns.tolist())
-                           if s in sent])
+        if len(before) and len(at_begin):
+            # what the recognizer itself counted in this phase (for lost samples: where)
+            processed, unpaired, invalid = before[-1, 3:] - at_begin[-1, 3:]
+            node_counts = f'processed {processed:.0f}, unpaired {unpaired:.0f}, ' \
+                f'invalid {invalid:.0f}'
+        else:
+            node_counts = ''
+
+        lat_ms, received, note = latencies_ms(target, data, sent, begin_ns, end_ns,
+                                              args.stamps_from_ll)
+        if note and node_counts:
+            note += f'; recognizer: {node_counts}'
         rows.append({'target': target, 'round': round_ + 1, 'rate_hz': rate,
-                     'sent': len(sent), 'received': lat_ms.size, 'lost': len(sent) - lat_ms.size,
+                     'sent': len(sent), 'received': received, 'lost': len(sent) - received,
                      'p50_ms': float(np.percentile(lat_ms, 50)),
                      'p99_ms': float(np.percentile(lat_ms, 99)),
-                     'cpu_pct': cpu, 'mismatched': mismatched, 'latency_ms': lat_ms,
+                     'cpu_pct': cpu, 'note': note, 'latency_ms': lat_ms,
                      'node_p50_ms': node_p50, 'node_p99_ms': node_p99})
     return rows
 
@@ -267,12 +300,17 @@ def main() -> int:
     parser.add_argument('--rounds', type=int, default=2,
                         help='relay/recognizer alternations, pooled (default: %(default)s)')
     parser.add_argument('--relay', action='store_true', help=argparse.SUPPRESS)
+    parser.add_argument('--stamps-from-ll', action='store_true',
+                        help='align CFs with samples by ~/log_likelihoods stamps (the sink '
+                        'subscribes it too, so the recognizer sends two messages per sample '
+                        'to it); default: by order, exact when nothing is lost')
     parser.add_argument('--sink', type=Path, help=argparse.SUPPRESS)
+    parser.add_argument('--sink-ll', action='store_true', help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.relay:
         return run_relay()
     if args.sink:
-        return run_sink(args.sink)
+        return run_sink(args.sink, args.sink_ll)
 
     tmp = tempfile.TemporaryDirectory()
     model = args.model or synthetic_model(Path(tmp.name) / 'bench_model.npz')
@@ -307,7 +345,7 @@ def main() -> int:
     for rate in args.rates:
         for target in targets:
             mine = [r for r in rows if r['target'] == target and r['rate_hz'] == rate]
-            lat = np.concatenate([r['latency_ms'] for r in mine])
+            lat = np.concatenate([r['latency_ms'] for r in mine if not r['note']] or [[np.nan]])
             pooled.append({'target': target, 'round': 'all', 'rate_hz': rate,
                            'sent': sum(r['sent'] for r in mine),
                            'received': sum(r['received'] for r in mine),
@@ -317,9 +355,9 @@ def main() -> int:
                            'cpu_pct': float(np.median([r['cpu_pct'] for r in mine])),
                            'node_p50_ms': float(np.median([r['node_p50_ms'] for r in mine])),
                            'node_p99_ms': float(np.median([r['node_p99_ms'] for r in mine])),
-                           'mismatched': any(r['mismatched'] for r in mine)})
+                           'note': '; '.join(sorted({r['note'] for r in mine} - {''}))})
             for r in mine + [pooled[-1]]:
-                flag = '  (CF/ll counts differ)' if r['mismatched'] else ''
+                flag = f'  ({r["note"]})' if r['note'] else ''
                 node = ('' if np.isnan(r['node_p50_ms'])
                         else f'  {r["node_p50_ms"]:.3f}/{r["node_p99_ms"]:.3f}')
                 print(f'{r["target"]:<11} {r["round"]:>5} {r["rate_hz"]:>8.0f} {r["sent"]:>6} '

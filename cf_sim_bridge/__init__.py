@@ -9,6 +9,8 @@ The simulation core (scene, controller, labeller, FRI-like sampler) imports no r
 - ``tasks``: YAML set-point scripts (``tasks/A.yaml``, ``B.yaml``, ``short.yaml``) and their
   seeded variation;
 - ``labeller``: the CF from the cube's vertices against the planes (pure geometry);
+- ``guidance``: the operator's hand on the tool (hand-guided demonstrations): its force and
+  torque, felt by the physics and part of the FRI wrench;
 - ``fri``: the FRI-like measurement model (wrench low-pass, bias, noise; pose noise);
 - ``sim``: ``LwrCornerSim(task, seed).step_sample() -> FriSample | None``;
 - ``record``: ``cf-recognition simulate`` (headless, to a rosbag2);

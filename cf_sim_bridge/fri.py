@@ -1,9 +1,12 @@
 """An FRI-like measurement model: what a KUKA LWR reports every 10 ms, made from the simulation.
 
-Wrench. The true external wrench is the sum of the contact forces on the cube (PyBullet's
-contact points, not its joint force/torque sensor), with torques about the cube centre (the
-TCP), expressed in the tool frame (the cube's frame). It is load-compensated by construction:
-the cube's weight is not in it. The LWR estimates this wrench from its joint torque sensors and
+Wrench. The true external wrench is the net external wrench on the cube: the sum of the contact
+forces (PyBullet's contact points, not its joint force/torque sensor) plus the operator's hand
+(``guidance``: the demonstrations are hand-guided, so the hand's force and torque are on the
+tool all the time, in free space too), with torques about the cube centre (the TCP), expressed
+in the tool frame (the cube's frame). The joint torques cannot tell the hand from a contact:
+both are external to the robot's dynamics model. It is load-compensated by construction: the
+cube's weight is not in it. The LWR estimates this wrench from its joint torque sensors and
 dynamics model, so the reported value, per axis, is
 
     w_meas = LPF(w_true) + load_error + bias(t) + white noise

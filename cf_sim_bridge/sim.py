@@ -9,7 +9,17 @@ Inside a sample period: physics at 1 kHz, the impedance controller at 500 Hz (ea
 for two physics steps, re-sent before each because PyBullet clears TORQUE_CONTROL torques after
 a step), the contact wrench read and low-pass filtered at the control rate, and at the end of
 the period the FRI-like measurement and the ground-truth label. The seed draws the run (task
-variation, friction, corner position) and the measurement noise. Same seed, same run.
+variation, friction, corner position), the operator's hand and the measurement noise. Same
+seed, same run.
+
+The operator's hand (``guidance.OperatorGuidance``; the paper's demonstrations are hand-guided):
+at every control step its force and torque on the cube are computed from the set-point's
+velocity (the difference of consecutive set-points) and the run's random hand terms, applied at
+the cube centre with ``applyExternalForce``/``applyExternalTorque`` in the world frame before
+each physics step (PyBullet clears external forces after every ``stepSimulation``, so they are
+re-applied each step), and added to the contact wrench the FRI model estimates: the reported
+wrench is the net external wrench on the cube, contact plus hand, in the tool frame. A task's
+``variation: {guidance_force_n: 0}`` turns the hand off.
 
 This module imports no rclpy; ``sim_node`` is its real-time shell, ``record`` its headless one.
 """
@@ -23,10 +33,14 @@ import pybullet as pb
 
 from cf_sim_bridge.controller import ImpedanceController, ImpedanceGains
 from cf_sim_bridge.fri import FriEstimator, FriNoiseModel
+from cf_sim_bridge.guidance import OperatorGuidance
 from cf_sim_bridge.labeller import VERTEX_TOLERANCE_M, cube_vertices, label_contact_formation
 from cf_sim_bridge.scene import PLANE_NORMALS, CornerScene, SceneConfig, matrix_from_quaternion
-from cf_sim_bridge.tasks import Plan, Task, load_task, realise_task
+from cf_sim_bridge.tasks import DEFAULT_VARIATION, Plan, Task, load_task, realise_task
 
+#: entropy mixed with the seed for the operator's hand, so that adding it left the run's other
+#: draws (plan, noise) as they were
+GUIDANCE_STREAM = 0x68616E64
 #: a first guess of the arm's joints (rad) near the corner, from which IK starts
 Q_GUESS = (0.43, 1.1, 0.0, -1.35, -0.75, -0.4, -1.05)
 SAMPLE_PERIOD_NS = 10_000_000
@@ -98,6 +112,16 @@ class LwrCornerSim:
         self.controller = ImpedanceController(self.scene, self.gains, q0)
         self.fri = FriEstimator(noise or FriNoiseModel(), noise_rng)
         self.stats = SimStats()
+        n_settle = int(round(settle_s / self._control_dt_s))
+        self.guidance = OperatorGuidance(
+            {**DEFAULT_VARIATION, **self.task.variation},
+            np.random.default_rng([self.seed, GUIDANCE_STREAM]), self._control_dt_s, n_settle,
+            self.n_samples * self._controls_per_sample, self.plan.corner_m,
+            self.config.cube_side_m)
+        self._step = 0                              # control steps so far, settling included
+        self._last_setpoint = None
+        self._hand_force_n = [0.0, 0.0, 0.0]
+        self._hand_torque_nm = [0.0, 0.0, 0.0]
         self._start_stamp_ns = int(start_stamp_ns)
         self._k = 0
         self.time_s = 0.0
@@ -106,8 +130,9 @@ class LwrCornerSim:
         self._true_force_n = 0.0
         self._read_pose()
         first = self.plan.segments[0]
-        for _ in range(int(round(settle_s / self._control_dt_s))):
-            self._control_step(first.position_m, first.quaternion_xyzw, filter_wrench=False)
+        for _ in range(n_settle):
+            self._control_step(first.position_m, first.quaternion_xyzw, first.force_n,
+                               filter_wrench=False)
 
     def _initial_joints(self) -> list[float]:
         """Joints that put the cube at the first set-point (IK, iterated from Q_GUESS)."""
@@ -128,24 +153,64 @@ class LwrCornerSim:
         # model, the labeller and the controller's next torques (nothing moves in between)
         self._position, self._quaternion = self.scene.cube_pose()
         self._rotation = matrix_from_quaternion(self._quaternion)
+        self._rotation_rows = self._rotation.tolist()
 
-    def _control_step(self, position_d, quaternion_d, filter_wrench: bool = True) -> None:
+    def _control_step(self, position_d, quaternion_d, force_set_n=(0.0, 0.0, 0.0),
+                      filter_wrench: bool = True) -> None:
         sc = self.scene
         c, robot, joints = sc.client, sc.robot, sc.joints
         tau = self.controller.torques(position_d, quaternion_d, self._position, self._quaternion,
                                       self._rotation)
+        guide = self.guidance
+        if guide.enabled:
+            velocity, angular_velocity = self._setpoint_rates(position_d, quaternion_d)
+            force, torque = guide.wrench(
+                self._step, velocity, angular_velocity, force_set_n, self._in_contact,
+                guide.gaps_m(self._position, self._rotation_rows))
+            self._hand_force_n, self._hand_torque_nm = force, torque
+            centre = list(self._position)
+        self._step += 1
         for _ in range(self._physics_per_control):
             pb.setJointMotorControlArray(robot, joints, pb.TORQUE_CONTROL, forces=tau,
                                          physicsClientId=c)
+            if guide.enabled:
+                pb.applyExternalForce(robot, sc.cube_link, force, centre, pb.WORLD_FRAME,
+                                      physicsClientId=c)
+                pb.applyExternalTorque(robot, sc.cube_link, torque, pb.WORLD_FRAME,
+                                       physicsClientId=c)
             pb.stepSimulation(physicsClientId=c)
         self._read_pose()
         wrench_world, self._in_contact, arm = sc.contact_wrench(self._position)
         self._arm_contact = self._arm_contact or arm
         if filter_wrench:
+            self._true_force_n = math.sqrt(float(wrench_world[:3] @ wrench_world[:3]))
+            if guide.enabled:
+                # the FRI estimates the net external wrench: contact plus the operator's hand
+                wrench_world[:3] += force
+                wrench_world[3:] += torque
             # force and torque into the tool frame at once: R^T [f t]
             wrench_tool = (self._rotation.T @ wrench_world.reshape(2, 3).T).T.ravel()
             self.fri.update(wrench_tool, self._control_dt_s)
-            self._true_force_n = math.sqrt(float(wrench_world[:3] @ wrench_world[:3]))
+
+    def _setpoint_rates(self, position_d, quaternion_d) -> tuple[tuple, tuple]:
+        """The set-point's velocity (3,) m/s and angular velocity (3,) rad/s (world frame), from
+        the difference with the previous control step's set-point (zero at the first)."""
+        last, self._last_setpoint = self._last_setpoint, (position_d, quaternion_d)
+        if last is None:
+            return (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+        inv_dt = 1.0 / self._control_dt_s
+        p0, q0 = last
+        velocity = ((position_d[0] - p0[0]) * inv_dt, (position_d[1] - p0[1]) * inv_dt,
+                    (position_d[2] - p0[2]) * inv_dt)
+        # q_d * q0^-1 (world frame), small angle: w = 2 vec / dt, sign of the shorter turn
+        x1, y1, z1, w1 = quaternion_d
+        x2, y2, z2, w2 = -q0[0], -q0[1], -q0[2], q0[3]
+        ex = w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2
+        ey = w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2
+        ez = w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2
+        ew = w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2
+        f = (2.0 if ew >= 0.0 else -2.0) * inv_dt
+        return velocity, (f * ex, f * ey, f * ez)
 
     def step_sample(self) -> FriSample | None:
         """Advance one sample period (10 ms); the sample at its end, or None after the task."""
@@ -154,8 +219,8 @@ class LwrCornerSim:
         self._arm_contact = False
         dt = self._control_dt_s
         for _ in range(self._controls_per_sample):
-            pos_d, quat_d, _ = self.plan.setpoint(self.time_s)
-            self._control_step(pos_d, quat_d)
+            pos_d, quat_d, seg = self.plan.setpoint(self.time_s)
+            self._control_step(pos_d, quat_d, seg.force_n)
             self.time_s += dt
         self._k += 1
         position, quaternion, rot = self._position, self._quaternion, self._rotation
@@ -176,6 +241,12 @@ class LwrCornerSim:
     def true_force_n(self) -> float:
         """Magnitude of the true contact force at the last control step (N)."""
         return self._true_force_n
+
+    @property
+    def hand_wrench(self) -> np.ndarray:
+        """The operator's force (N) and torque (N m) on the cube at the last control step, world
+        frame (6,): zero when the guidance is off."""
+        return np.array(self._hand_force_n + self._hand_torque_nm)
 
     def expected_cf(self) -> str | None:
         """The CF the task expects now (None while moving), for checks."""

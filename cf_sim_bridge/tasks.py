@@ -64,6 +64,11 @@ kinds of variation:
   with the minimum-jerk profile, so every move starts and ends at rest on the nominal pose and
   the labels of the moves are those of the scripted path.
 
+* All along, the operator's hand is on the tool (``guidance_*`` keys; the model is in
+  ``cf_sim_bridge.guidance``, the simulator applies it): a push along the demonstrated motion,
+  a slowly varying random force and torque, and a push into pressed planes, part of the FRI
+  wrench. ``guidance_force_n: 0`` turns it off. It is drawn from its own stream of the seed.
+
 This is what makes one run a training set for another: within one run each CF's signals cover
 about the range that another seed gives (the paper's Figure 5: within one CF the signals are
 non-stationary and multimodal).
@@ -129,6 +134,15 @@ DEFAULT_VARIATION: dict[str, object] = {
     # for 70 ms (task A seed 7); a hand keeping a contact moves more carefully
     'wander_speed_max_m_s': 0.08,
     'wander_turn_rate_max_rad_s': 0.3,       # per axis, ~17 deg/s
+    # -- the operator's hand on the tool (cf_sim_bridge.guidance): in the FRI wrench too ------
+    # RMS per world axis of the hand's slow random force (peaks about 3x); 0 = hands off (no
+    # operator wrench at all, the other guidance_* keys ignored)
+    'guidance_force_n': 1.5,
+    'guidance_torque_nm': 0.08,              # RMS per axis of the hand's random torque
+    'guidance_push_n_s_per_m': 60.0,         # push along the set-point motion: 3 N at 5 cm/s
+    'guidance_turn_nm_s_per_rad': 0.5,       # turn along the set-point rotation
+    'guidance_press_fraction': 0.2,          # steady push into a pressed plane, of its set-point
+    'guidance_period_s': [0.5, 3.0],         # periods of the random terms, log-uniform
 }
 
 _WAYPOINT_KEYS = {'cf', 'gap_m', 'press_n', 'tilt_deg', 'move_s', 'hold_s'}
@@ -240,7 +254,7 @@ def _check_variation(key: str, value, default, source: str) -> None:
         ok = (isinstance(value, list) and len(value) == len(default)
               and all(isinstance(v, (int, float)) and v >= 0 for v in value))
         if ok and key != 'corner_jitter_m':
-            ok = value[0] <= value[1] and (key != 'wander_period_s' or value[0] > 0)
+            ok = value[0] <= value[1] and (not key.endswith('_period_s') or value[0] > 0)
         if not ok:
             shape = ('3 distances in m' if key == 'corner_jitter_m'
                      else 'a range [lo, hi] with 0 <= lo <= hi')

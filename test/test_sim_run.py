@@ -6,6 +6,7 @@ import itertools
 import numpy as np
 import pytest
 
+from cf_sim_bridge.scene import matrix_from_quaternion
 from cf_sim_bridge.sim import LwrCornerSim
 from cf_sim_bridge.tasks import TaskError, load_task, parse_task
 
@@ -16,20 +17,22 @@ MIN_RUN = 20
 
 @pytest.fixture(scope='module')
 def short_run():
-    """All samples of one run of the short task, with the commanded force at each sample."""
+    """All samples of one run of the short task, with the commanded force at each sample and
+    the operator's hand wrench (world frame) at its end."""
     with LwrCornerSim('short', seed=SEED) as sim:
-        samples, commanded, holding = [], [], []
+        samples, commanded, holding, hand = [], [], [], []
         while (sample := sim.step_sample()) is not None:
             samples.append(sample)
             _, _, seg = sim.plan.setpoint(sim.time_s - 1e-9)
             # in a hold, and at least 0.3 s after reaching it (the contact force has settled)
             holding.append(seg.cf if sim.time_s >= seg.t_reach_s + 0.3 else None)
             commanded.append(float(np.linalg.norm(seg.force_n)))
-        yield sim, samples, np.array(commanded), holding
+            hand.append(sim.hand_wrench)
+        yield sim, samples, np.array(commanded), holding, np.array(hand)
 
 
 def test_passes_through_the_expected_cfs_in_order(short_run):
-    sim, samples, _, _ = short_run
+    sim, samples, _, _, _ = short_run
     labels = [s.contact_formation for s in samples]
     runs = [(label, len(list(group))) for label, group in itertools.groupby(labels)]
     held = [label for label, n in runs if n >= MIN_RUN]
@@ -39,7 +42,7 @@ def test_passes_through_the_expected_cfs_in_order(short_run):
 
 
 def test_stamps_are_10_ms_apart(short_run):
-    _, samples, _, _ = short_run
+    _, samples, _, _, _ = short_run
     stamps = np.array([s.stamp_ns for s in samples])
     assert np.all(np.diff(stamps) == 10_000_000)
     for s in samples[:5]:
@@ -49,15 +52,21 @@ def test_stamps_are_10_ms_apart(short_run):
 
 
 def test_wrench_is_noise_in_free_space_and_the_commanded_force_in_contact(short_run):
-    _, samples, commanded, holding = short_run
-    force = np.array([np.linalg.norm(s.wrench[:3]) for s in samples])
-    torque = np.array([np.linalg.norm(s.wrench[3:]) for s in samples])
+    _, samples, commanded, holding, hand = short_run
+    # in free space the FRI reports the operator's hand wrench (test_sim_guidance checks it):
+    # take it out, in the tool frame, and what is left is the measurement model's noise
+    hand_tool = np.array([np.concatenate([matrix_from_quaternion(s.quaternion_xyzw).T @ h[:3],
+                                          matrix_from_quaternion(s.quaternion_xyzw).T @ h[3:]])
+                          for s, h in zip(samples, hand)])
     free = np.array([h == 'fs' for h in holding])
+    residual = np.array([s.wrench for s in samples]) - np.where(free[:, None], hand_tool, 0.0)
+    force = np.linalg.norm(residual[:, :3], axis=1)
+    torque = np.linalg.norm(residual[:, 3:], axis=1)
     assert free.sum() > 50
     # noise: 1 N per axis white + 0.5 N bias + 0.3 N load-model error -> |F| ~ 1.5-2.5 N
     assert 0.5 < np.median(force[free]) < 3.5 and np.max(force[free]) < 8.0
     assert np.median(torque[free]) < 0.35
-    mean_free = np.mean([s.wrench[:3] for s, f in zip(samples, free) if f], axis=0)
+    mean_free = residual[free, :3].mean(axis=0)
     assert np.all(np.abs(mean_free) < 2.0)
     for cf in ('v-f', 'f-f', '2f-2f'):
         hold = np.array([h == cf for h in holding])
@@ -68,7 +77,7 @@ def test_wrench_is_noise_in_free_space_and_the_commanded_force_in_contact(short_
 
 
 def test_same_seed_same_run_other_seed_other_run(short_run):
-    _, samples, _, _ = short_run
+    _, samples, _, _, _ = short_run
     n = 150
     with LwrCornerSim('short', seed=SEED) as again, LwrCornerSim('short', seed=SEED + 1) as other:
         same = [again.step_sample() for _ in range(n)]

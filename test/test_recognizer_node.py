@@ -314,8 +314,8 @@ def test_stream_gives_the_offline_predictions_sample_for_sample(harness, models,
     assert peer.node.processed == len(stream_a)
 
 
-# The NaN-score sample makes numpy warn inside the core's scoring: expected here.
-@pytest.mark.filterwarnings('ignore:invalid value encountered:RuntimeWarning')
+# The NaN-score sample makes numpy warn (overflow, invalid value) in the core's scoring.
+@pytest.mark.filterwarnings('ignore::RuntimeWarning')
 def test_bad_messages_are_counted_and_the_node_keeps_going(harness, models, stream_a):
     predicted, _, _ = offline(models['a'], stream_a)
     peer = harness(models['a'], expected_wrench_frame='tool', expected_pose_frame='base',

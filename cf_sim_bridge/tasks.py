@@ -73,7 +73,7 @@ This is what makes one run a training set for another: within one run each CF's 
 about the range that another seed gives (the paper's Figure 5: within one CF the signals are
 non-stationary and multimodal).
 
-This module imports no rclpy and no PyBullet.
+This module imports no rclpy (PyBullet only through ``scene``, for the plane geometry).
 """
 from __future__ import annotations
 

@@ -13,6 +13,12 @@ CF labels come from the training data (never a fixed list); ``labels_`` is their
 Beyond the paper (issue 6): ``n_components='auto'`` chooses the number of components per CF
 (and per signal) by BIC or held-out log-likelihood, and ``rejection_quantile`` stores per CF a
 log-likelihood threshold below which a sample is called :data:`UNKNOWN`.
+
+Thresholds from the training samples are optimistic for any other run (a full-covariance
+mixture fits the one training run's path tightly: measured, a second normal run of the same
+task came out 33 % unknown). ``calibrate_rejection(X, labels, quantile)`` sets them instead
+from a held-out normal recording, the standard way to place a rejection threshold; the model
+records that it did (``rejection_calibration_``).
 """
 from __future__ import annotations
 
@@ -67,6 +73,8 @@ class CFClassifier:
     log_priors_ : (n_cf,); mixtures_ : list (n_cf) of GaussianMixture ('joint') or of lists
     (d) of 1-D GaussianMixture ('per_signal'); n_components_ : dict label -> int ('joint') or
     list of int per signal ('per_signal'); rejection_thresholds_ : (n_cf,) or None;
+    rejection_calibration_ : dict or None (see :meth:`calibrate_rejection`; None: thresholds,
+    if any, from the training samples);
     fit_report_ : list of dict per CF (label, n_samples, n_components, converged, n_iter,
     fit_s, mean_log_likelihood; with 'auto' and 'joint' also selection = {criterion, scores:
     [[k, BIC or held-out mean log-likelihood], ...]}); n_features_in_ : int.
@@ -229,6 +237,7 @@ class CFClassifier:
         self._build_fast_path()
         train_ll = self.log_likelihoods(X)
         self.rejection_thresholds_ = None
+        self.rejection_calibration_ = None
         if self.rejection_quantile is not None:
             self.rejection_thresholds_ = np.array(
                 [np.quantile(train_ll[m, i], self.rejection_quantile)
@@ -285,11 +294,13 @@ class CFClassifier:
     @classmethod
     def from_fitted(cls, params: dict, labels: Sequence[str], feature_mean, feature_scale,
                     log_priors, mixtures, rejection_thresholds=None,
-                    fit_report: list | None = None) -> 'CFClassifier':
+                    fit_report: list | None = None,
+                    rejection_calibration: dict | None = None) -> 'CFClassifier':
         """A fitted classifier from stored parts (what :mod:`cf_recognition.model_io` loads).
 
         mixtures : list (n_cf) of GaussianMixture, or of lists (d) of 1-D GaussianMixture for
-        structure 'per_signal'.
+        structure 'per_signal'. rejection_calibration : the record of
+        :meth:`calibrate_rejection` (None: thresholds, if any, from training).
         """
         clf = cls(**params)
         clf.labels_ = tuple(str(label) for label in labels)
@@ -305,6 +316,8 @@ class CFClassifier:
                                  for cf, row in zip(clf.labels_, mixtures)}
         clf.rejection_thresholds_ = (None if rejection_thresholds is None
                                      else np.asarray(rejection_thresholds, dtype=np.float64))
+        clf.rejection_calibration_ = (None if rejection_calibration is None
+                                      else dict(rejection_calibration))
         clf.fit_report_ = list(fit_report or [])
         clf._build_fast_path()
         return clf
@@ -361,9 +374,79 @@ class CFClassifier:
         """
         if self.rejection_thresholds_ is None:
             raise TrainingError('this model has no rejection thresholds: fit with '
-                                'rejection_quantile (e.g. 0.001) to reject unknown samples')
+                                'rejection_quantile (e.g. 0.001) or calibrate_rejection on a '
+                                'held-out normal recording to reject unknown samples')
         ll = np.atleast_2d(np.asarray(log_likelihoods, dtype=np.float64))
         return np.all(ll < self.rejection_thresholds_, axis=1)
+
+    def calibrate_rejection(self, X, labels, quantile: float,
+                            sources: Sequence[str] = ()) -> dict:
+        """Set rejection thresholds from a held-out normal recording (not the training data).
+
+        X : (n, d) raw features of the calibration samples; labels : (n,) str, their CFs.
+        Each CF present in ``labels`` gets as threshold the ``quantile`` of log p(x | CF) over
+        its calibration samples; samples of labels the model does not know (e.g. ``other``)
+        are ignored and counted. A CF absent from the calibration data keeps its training
+        threshold (listed under ``kept_training``); without training thresholds (fitted with
+        ``rejection_quantile=None``) every CF must be present.
+        sources : where the calibration samples come from (e.g. bag paths), recorded.
+
+        Returns and stores as ``rejection_calibration_`` a JSON-ready dict: ``quantile``,
+        ``training_quantile``, ``sources``, ``n_samples`` {CF: calibration samples},
+        ``n_ignored``, ``calibrated`` and ``kept_training`` (lists of CF), ``thresholds`` {CF:
+        threshold}, ``unknown_fraction`` {CF: fraction of its calibration samples called
+        unknown with the new thresholds} and ``unknown_fraction_before`` (with the previous
+        thresholds; None per CF without any). Raises TrainingError when no sample has a
+        trained CF, the quantile is outside (0, 0.5) or a CF would be left without a threshold.
+        """
+        if not (isinstance(quantile, (float, int, np.floating)) and 0.0 < quantile < 0.5):
+            raise TrainingError(f'calibration quantile must be in (0, 0.5), got {quantile!r}')
+        X = self._check_X(X)
+        labels = np.asarray(labels).astype(str)
+        if labels.shape != (X.shape[0],):
+            raise TrainingError(f'labels must have shape ({X.shape[0]},) like the rows of X, '
+                                f'got {labels.shape}')
+        masks = [labels == cf for cf in self.labels_]
+        known = np.any(masks, axis=0) if masks else np.zeros(X.shape[0], bool)
+        if not np.any(known):
+            found = sorted(set(labels.tolist()))
+            raise TrainingError(
+                f'no calibration sample has a CF of the model {list(self.labels_)} (labels '
+                f'found: {found[:10]}): calibrate on a normal recording of the trained CFs')
+        present = [cf for cf, m in zip(self.labels_, masks) if m.any()]
+        absent = [cf for cf in self.labels_ if cf not in present]
+        before = self.rejection_thresholds_
+        if absent and before is None:
+            raise TrainingError(
+                f'CF(s) {absent} have no calibration samples and the model has no training '
+                'thresholds for them: calibrate on data holding every CF, or fit with '
+                'rejection_quantile to keep training thresholds for absent CFs')
+        ll = self.log_likelihoods(X[known])
+        kl = labels[known]
+        thresholds = (np.array(before, dtype=np.float64) if before is not None
+                      else np.full(len(self.labels_), np.nan))
+        for i, cf in enumerate(self.labels_):
+            if cf in present:
+                thresholds[i] = float(np.quantile(ll[kl == cf, i], quantile))
+        unknown_after = np.all(ll < thresholds, axis=1)
+        unknown_before = None if before is None else np.all(ll < before, axis=1)
+        record = {
+            'quantile': float(quantile),
+            'training_quantile': self.rejection_quantile,
+            'sources': [str(s) for s in sources],
+            'n_samples': {cf: int(np.sum(kl == cf)) for cf in present},
+            'n_ignored': int(np.sum(~known)),
+            'calibrated': present,
+            'kept_training': absent,
+            'thresholds': {cf: float(t) for cf, t in zip(self.labels_, thresholds)},
+            'unknown_fraction': {cf: float(np.mean(unknown_after[kl == cf])) for cf in present},
+            'unknown_fraction_before': {
+                cf: None if unknown_before is None else float(np.mean(unknown_before[kl == cf]))
+                for cf in present},
+        }
+        self.rejection_thresholds_ = thresholds
+        self.rejection_calibration_ = record
+        return record
 
     def predict(self, X, reject_unknown: bool = False) -> np.ndarray:
         """Most probable CF per row of X (n, d) -> ndarray (n,) of str.

@@ -8,8 +8,10 @@ key                             content
 ``metadata_json``               0-d unicode array: JSON with ``format`` ('cf_recognition.model'),
                                 ``format_version``, ``labels``, ``feature_names``,
                                 ``structure``, ``covariance_type``, ``n_components`` (per CF),
-                                ``training`` (classifier settings), ``fit_report`` and the
-                                caller's ``metadata``
+                                ``training`` (classifier settings), ``fit_report``, the
+                                caller's ``metadata`` and, when the rejection thresholds
+                                were calibrated on held-out data, ``rejection_calibration``
+                                (``CFClassifier.calibrate_rejection``'s record)
 ``labels``                      (C,) unicode, CF labels in column order
 ``feature_names``               (d,) unicode
 ``feature_mean``                (d,) standardisation shift
@@ -135,6 +137,9 @@ def model_to_arrays(model: CFModel) -> dict:
         'fit_report': clf.fit_report_,
         'metadata': model.metadata,
     }
+    calibration = getattr(clf, 'rejection_calibration_', None)
+    if calibration is not None:
+        meta['rejection_calibration'] = calibration
     try:
         meta_text = json.dumps(_json_ready(meta), sort_keys=True, allow_nan=False)
     except (TypeError, ValueError) as err:
@@ -365,6 +370,11 @@ def load_model(path, feature_names=FEATURE_NAMES) -> CFModel:
     thresholds = None
     if 'rejection_log_likelihood' in arrays:
         thresholds = _float_array(arrays, 'rejection_log_likelihood', (n_cf,), path)
+    calibration = meta.get('rejection_calibration')
+    if calibration is not None and (not isinstance(calibration, dict) or thresholds is None):
+        raise ModelFileError(f'{path}: metadata rejection_calibration without rejection '
+                             'thresholds (or not a JSON object): the file is inconsistent; '
+                             'retrain')
 
     stored_hash = _text(arrays, HASH_KEY, path)
     actual_hash = content_sha256(arrays)
@@ -379,7 +389,7 @@ def load_model(path, feature_names=FEATURE_NAMES) -> CFModel:
     try:
         classifier = CFClassifier.from_fitted(
             params, labels, mean, scale, log_priors, mixtures, thresholds,
-            fit_report=meta.get('fit_report'))
+            fit_report=meta.get('fit_report'), rejection_calibration=calibration)
         extractor = FeatureExtractor(ref)
     except (TypeError, CFRecognitionError) as err:
         raise ModelFileError(f'{path}: cannot rebuild the model ({err}); retrain') from err

@@ -6,6 +6,11 @@ counted), builds the 12 features with a ``FeatureExtractor`` whose reference ori
 the training data's mean orientation, fits one mixture per CF and writes the model with
 ``model_io.save_model`` (temporary file + rename: a failed run leaves no half-written model
 and never replaces a good one). Prints a per-CF report and the time spent reading and fitting.
+
+``--calibration BAG...`` sets the unknown-rejection thresholds from held-out normal recordings
+instead of the training samples (``CFClassifier.calibrate_rejection`` at
+``--rejection-quantile``): thresholds from the training run itself are optimistic for every
+other run. The calibration bags are read with the same settings as the training bags.
 """
 from __future__ import annotations
 
@@ -103,7 +108,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--rejection-quantile', type=_rejection_quantile,
                         default=DEFAULT_REJECTION_QUANTILE, metavar='Q|none',
                         help='per-CF log-likelihood quantile stored for --reject-unknown in '
-                             f'evaluate and the node (default {DEFAULT_REJECTION_QUANTILE})')
+                             'evaluate and the node, of the training samples or, with '
+                             f'--calibration, of the calibration samples (default '
+                             f'{DEFAULT_REJECTION_QUANTILE})')
+    parser.add_argument('--calibration', nargs='+', metavar='BAG', default=None,
+                        help='held-out normal recordings (not the training bags, not a test '
+                             'run) whose per-CF log-likelihood quantile sets the rejection '
+                             'thresholds; CFs they lack keep their training thresholds')
+    parser.add_argument('--calibration-labels', action='append', metavar='TOPIC|FILE',
+                        help='like --labels, for the calibration bags (default: the label '
+                             'topic of --labels; needed when --labels gives segmentation files)')
     parser.add_argument('--seed', type=int, default=0, help='random seed of EM (default 0)')
     add_label_arguments(parser)
 
@@ -184,6 +198,52 @@ def train_model(dataset, n_components=3, structure: str = 'joint', covariance_ty
             {'features_s': t1 - t0, 'fit_s': t2 - t1})
 
 
+def calibration_label_kwargs(args: argparse.Namespace) -> dict:
+    """load_dataset label keywords for the calibration bags (same settings as training)."""
+    if args.calibration_labels:
+        return resolve_labels(args.calibration_labels, len(args.calibration))
+    training = resolve_labels(args.labels, len(args.bags))
+    if 'segmentation' in training:
+        raise DatasetError('--labels gives segmentation files for the training bags: give '
+                           'the calibration bags theirs with --calibration-labels FILE (one '
+                           'per calibration bag, in their order)')
+    return training
+
+
+def check_calibration_cfs(calibration, trained_cfs, bags) -> None:
+    """DatasetError naming the bag when a calibration bag has no sample of a trained CF."""
+    trained = set(trained_cfs)
+    labels = np.asarray(calibration.labels).astype(str)
+    for index, bag in enumerate(bags):
+        found = sorted(set(labels[calibration.source == index].tolist()))
+        if not trained & set(found):
+            raise DatasetError(
+                f'calibration bag {bag} has no labelled sample of a trained CF (it holds '
+                f'{found if found else "no labelled samples"}; trained: {sorted(trained)}): '
+                'calibrate on a normal recording of the trained task, or check its labels')
+
+
+def format_calibration(classifier) -> str:
+    """Per CF: calibration samples, threshold and the unknown fraction the calibration data
+    gets with it (and with the training threshold it replaces)."""
+    record = classifier.rejection_calibration_
+    lines = [f'rejection thresholds calibrated at quantile {record["quantile"]:g} on '
+             f'{len(record["sources"])} bag(s) ({record["n_ignored"]} samples of other labels '
+             'ignored):',
+             f'{"CF":<10} {"samples":>8} {"threshold":>12} {"unknown %":>10} '
+             f'{"with training threshold %":>25}']
+    for cf, threshold in zip(classifier.labels_, classifier.rejection_thresholds_):
+        if cf in record['kept_training']:
+            lines.append(f'{cf:<10} {0:>8d} {threshold:>12.3f} {"-":>10} {"-":>25}  '
+                         '(no calibration samples: training threshold kept)')
+            continue
+        before = record['unknown_fraction_before'][cf]
+        lines.append(f'{cf:<10} {record["n_samples"][cf]:>8d} {threshold:>12.3f} '
+                     f'{100 * record["unknown_fraction"][cf]:>10.2f} '
+                     f'{"-" if before is None else f"{100 * before:.2f}":>25}')
+    return '\n'.join(lines)
+
+
 def format_fit_report(fit_report: list[dict]) -> str:
     """The per-CF training table (per_signal components: 12x3 = 3 for each of 12 signals,
     1..5 = from 1 to 5 depending on the signal)."""
@@ -222,6 +282,22 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
         print(f'skipped {report["invalid"]} invalid and {report["unpaired"]} unpaired '
               'messages (see the counts above)', file=sys.stderr)
 
+    calibration = None
+    if args.calibration:
+        if args.rejection_quantile is None:
+            raise CFRecognitionError('--calibration needs a --rejection-quantile (e.g. 0.001), '
+                                     "not 'none'")
+        t_cal = time.perf_counter()
+        calibration = load_dataset(args.calibration, wrench_topic=args.wrench_topic,
+                                   pose_topic=args.pose_topic,
+                                   pair_tolerance_s=args.pair_tolerance_s,
+                                   progress=StderrProgress(), vocabulary=vocabulary,
+                                   **calibration_label_kwargs(args))
+        check_calibration_cfs(calibration, dataset.report['per_label'], args.calibration)
+        print(f'read {len(args.calibration)} calibration bag(s) in '
+              f'{time.perf_counter() - t_cal:.2f} s: {summarise_report(calibration.report)}',
+              file=out)
+
     sample_rate_hz = estimate_sample_rate_hz(dataset.stamps_ns, dataset.source)
     settings = {'n_components': args.components, 'structure': args.structure,
                 'covariance_type': args.covariance, 'priors': args.priors,
@@ -229,7 +305,10 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
                 'rejection_quantile': args.rejection_quantile,
                 'pair_tolerance_s': args.pair_tolerance_s,
                 'labels': args.labels or 'label topic (default)',
-                'wrench_topic': args.wrench_topic, 'pose_topic': args.pose_topic}
+                'wrench_topic': args.wrench_topic, 'pose_topic': args.pose_topic,
+                'calibration': ([str(Path(b).resolve()) for b in args.calibration]
+                                if args.calibration else None),
+                'calibration_labels': args.calibration_labels}
     metadata = {
         'created_utc': datetime.now(timezone.utc).isoformat(timespec='seconds'),
         'trainer': 'cf-recognition train',
@@ -249,12 +328,20 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
                                     metadata=metadata)
     for w in caught:
         print(f'warning: {w.message}', file=sys.stderr)
+    if calibration is not None:
+        X_cal = model.extractor.transform(calibration.wrench, calibration.position,
+                                          calibration.quaternion)
+        model.classifier.calibrate_rejection(X_cal, calibration.labels, args.rejection_quantile,
+                                             sources=settings['calibration'])
+        model.metadata['calibration_dataset'] = calibration.report
     fit_s = timing['features_s'] + timing['fit_s']
     model.metadata['timing_s'] = {'read_s': read_s, **timing, 'total_s': read_s + fit_s}
     replaced = model_path.exists()
     save_model(model, model_path)
 
     print(format_fit_report(model.classifier.fit_report_), file=out)
+    if calibration is not None:
+        print(format_calibration(model.classifier), file=out)
     print(f'training time: read {read_s:.3f} s + fit {fit_s:.3f} s (features '
           f'{timing["features_s"]:.3f} s) = {read_s + fit_s:.3f} s for {len(dataset)} samples',
           file=out)

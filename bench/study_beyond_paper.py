@@ -10,12 +10,15 @@ filter (``cf_recognition.smoothing.StickyHMM``):
 - the median detection delay at ground-truth transitions (ms);
 
 then, for unknown-CF rejection, the fraction of samples called ``unknown`` on normal runs
-against an out-of-distribution run (the cube pressed much harder than in training), and the
-number of components BIC chooses per CF.
+against an out-of-distribution run (the cube pressed much harder than in training), with
+thresholds from the training run's own log-likelihoods and with thresholds calibrated on a
+validation run (A seed 5: neither the training run nor a test run), and the number of
+components BIC chooses per CF.
 
-Everything that is tuned is tuned on the training run only: the dwell time from the training
-labels' mean run length, the rejection quantile on a held-out split of the training run.
-The test runs are only scored.
+Everything that is tuned is tuned on the training run or the validation run only: the dwell
+time from the training labels' mean run length, the training-threshold quantile on a held-out
+split of the training run, the calibration quantile on a held-out split of the validation
+run. The test runs are only scored.
 
     .venv/bin/python bench/study_beyond_paper.py [--out DIR] [--reuse]
 
@@ -29,6 +32,7 @@ import os
 import sys
 import tempfile
 import time
+import copy
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -57,7 +61,7 @@ class Run:
     name: str
     task: str        # 'A', 'B' or a task file path
     seed: int
-    role: str        # 'train', 'test' or 'ood'
+    role: str        # 'train', 'validation', 'test' or 'ood'
 
 
 @dataclass
@@ -208,6 +212,28 @@ def choose_rejection_quantile(classifier_kwargs: dict, rec: Recording, grid: lis
     return (max(ok) if ok else min(grid)), held_out_unknown
 
 
+def choose_calibration_quantile(trained, rec: Recording, grid: list[float],
+                                allowed_unknown: float, block: int):
+    """Largest quantile whose held-out unknown fraction stays <= allowed_unknown, on the
+    validation run only.
+
+    ``trained`` (a fitted CFClassifier, left unchanged) is calibrated at quantile q on the
+    even blocks of ``block`` samples of the validation run; the unknown fraction is taken on
+    its odd blocks. Returns (chosen q or the smallest of the grid, {q: held-out fraction}).
+    """
+    rows = training_rows(rec)
+    calibrate_half = alternating_blocks(rec.truth.size, block) & rows
+    held_out = ~alternating_blocks(rec.truth.size, block) & rows
+    ll_held_out = trained.log_likelihoods(rec.features[held_out])
+    held_out_unknown = {}
+    for q in grid:
+        clf = copy.deepcopy(trained)
+        clf.calibrate_rejection(rec.features[calibrate_half], rec.truth[calibrate_half], q)
+        held_out_unknown[q] = float(np.mean(clf.is_unknown(ll_held_out)))
+    ok = [q for q in grid if held_out_unknown[q] <= allowed_unknown]
+    return (max(ok) if ok else min(grid)), held_out_unknown
+
+
 def filter_speed_us(hmm: StickyHMM, log_likelihoods: np.ndarray) -> tuple[float, float]:
     """Median µs per sample of ``filter`` (batch) and of ``update`` (online), 5 repeats."""
     batch, online = [], []
@@ -319,7 +345,8 @@ def main(argv: list[str] | None = None) -> int:
                              "CFClassifier's default)")
     parser.add_argument('--train-seeds', type=int, nargs='+', default=[1], metavar='SEED',
                         help='task A seeds of the training runs (default: 1, as the paper: one '
-                             'run); the test runs are A seed 2, B seed 3, the OOD run seed 4')
+                             'run); the test runs are A seed 2, B seed 3, the OOD run seed 4, '
+                             'the validation run (rejection calibration) A seed 5')
     parser.add_argument('--ood-task', default='ood_heavy',
                         help='task of the out-of-distribution run (default ood_heavy: task B '
                              'pressed about 5x harder)')
@@ -327,12 +354,13 @@ def main(argv: list[str] | None = None) -> int:
 
     out = args.out or Path(tempfile.mkdtemp(prefix='cf_study_'))
     out.mkdir(parents=True, exist_ok=True)
-    if {2, 3, 4} & set(args.train_seeds):
-        parser.error('--train-seeds must not include 2, 3 or 4 (the test and OOD runs)')
+    if {2, 3, 4, 5} & set(args.train_seeds):
+        parser.error('--train-seeds must not include 2, 3, 4 or 5 (the test, OOD and '
+                     'validation runs)')
     train_seeds = list(dict.fromkeys(args.train_seeds))
     runs = [Run(f'A seed {seed}', 'A', seed, 'train') for seed in train_seeds] + [
         Run('A seed 2', 'A', 2, 'test'), Run('B seed 3', 'B', 3, 'test'),
-        Run('OOD seed 4', args.ood_task, 4, 'ood')]
+        Run('OOD seed 4', args.ood_task, 4, 'ood'), Run('A seed 5', 'A', 5, 'validation')]
     print(f'bags in {out}', file=sys.stderr)
     bags = simulate_runs([Run(r.name.replace(' ', '_'), r.task, r.seed, r.role) for r in runs],
                          out, args.reuse)
@@ -340,6 +368,7 @@ def main(argv: list[str] | None = None) -> int:
     train, recs = load_recordings(bags, [r.name for r in runs if r.role == 'train'])
     tests = [recs['A seed 2'], recs['B seed 3']]
     ood = recs['OOD seed 4']
+    validation = recs['A seed 5']
     rows = training_rows(train)
     base = dict(reg_covar=args.reg_covar, random_state=0)
 
@@ -409,40 +438,72 @@ def main(argv: list[str] | None = None) -> int:
     with threadpool_limits(limits=1):
         rejecting = CFClassifier(n_components=args.components, rejection_quantile=q,
                                  **base).fit(train.features[rows], train.truth[rows])
-    print(f'  {"run / segment":<38} {"samples":>8} {"unknown %":>10} {"target":>8} {"met":>4}')
+    cal_q, cal_held_out = choose_calibration_quantile(rejecting, validation, grid, allowed,
+                                                      block)
+    calibrated = copy.deepcopy(rejecting)
+    vrows = training_rows(validation)
+    calibrated.calibrate_rejection(validation.features[vrows], validation.truth[vrows], cal_q,
+                                   sources=[str(bags[validation.name])])
+    print(f'  calibrated: thresholds of the same model reset to quantile q_cal of each CF\'s '
+          f'log-likelihoods on the validation run {validation.name} ({int(vrows.sum())} '
+          'labelled samples); q_cal chosen on that run only: calibrate on alternating '
+          f'{block * 10} ms blocks, the largest q of the grid whose unknown fraction on the '
+          f'other blocks is <= {100 * allowed:g} %:')
+    print('  held-out unknown % by q_cal: ' + ', '.join(
+        f'{k:g}: {100 * v:.2f}' for k, v in cal_held_out.items()) + f'  -> q_cal = {cal_q:g}'
+        + ('' if cal_held_out[cal_q] <= allowed else ' (none met it: the smallest q)'))
+    record = calibrated.rejection_calibration_
+    print('  calibration samples per CF: ' + ', '.join(
+        f'{cf} {n}' for cf, n in record['n_samples'].items())
+        + (f'; kept training thresholds (absent): {", ".join(record["kept_training"])}'
+           if record['kept_training'] else ''))
+    methods = {f'training q={q:g}': rejecting, f'calibrated q={cal_q:g}': calibrated}
+    print(f'  {"run / segment":<38} {"samples":>8} ' + ' '.join(
+        f'{name + " unknown %":>26}' for name in methods) + f' {"target":>8} {"met":>9}')
+
+    def unknown(clf, X):
+        return clf.is_unknown(clf.log_likelihoods(X))
+
     by_cf = []
     for rec in tests:
         known = rec.truth != OTHER
-        u = rejecting.is_unknown(rejecting.log_likelihoods(rec.features[known]))
-        print(f'  {rec.name + " (normal run)":<38} {known.sum():8d} {100 * u.mean():10.2f} '
-              f'{"<= 1":>8} {_yes(u.mean() <= TARGET_UNKNOWN_NORMAL):>4}')
+        u = {name: unknown(clf, rec.features[known]) for name, clf in methods.items()}
+        print(f'  {rec.name + " (normal run)":<38} {known.sum():8d} ' + ' '.join(
+            f'{100 * v.mean():26.2f}' for v in u.values()) + f' {"<= 1":>8} ' + '/'.join(
+            _yes(v.mean() <= TARGET_UNKNOWN_NORMAL) for v in u.values()).rjust(9))
         truth = rec.truth[known]
-        by_cf.append(f'  {rec.name}: ' + ', '.join(
-            f'{cf} {100 * u[truth == cf].mean():.1f}' for cf in rejecting.labels_
-            if np.any(truth == cf)))
-    ood_u = rejecting.is_unknown(rejecting.log_likelihoods(ood.features))
+        for name, v in u.items():
+            by_cf.append(f'  {rec.name}, {name}: ' + ', '.join(
+                f'{cf} {100 * v[truth == cf].mean():.1f}' for cf in rejecting.labels_
+                if np.any(truth == cf)))
     contact = (ood.truth != 'fs') & (ood.truth != OTHER)
-    print(f'  {ood.name + " in contact (the OOD part)":<38} {contact.sum():8d} '
-          f'{100 * ood_u[contact].mean():10.2f} {">= 90":>8} '
-          f'{_yes(ood_u[contact].mean() >= TARGET_UNKNOWN_OOD):>4}')
     free = ood.truth == 'fs'
-    print(f'  {ood.name + " free space (not OOD)":<38} {free.sum():8d} '
-          f'{100 * ood_u[free].mean():10.2f} {"-":>8} {"":>4}')
-    print('  unknown % by ground-truth CF on the normal runs:')
+    u = {name: unknown(clf, ood.features) for name, clf in methods.items()}
+    print(f'  {ood.name + " in contact (the OOD part)":<38} {contact.sum():8d} ' + ' '.join(
+        f'{100 * v[contact].mean():26.2f}' for v in u.values()) + f' {">= 90":>8} ' + '/'.join(
+        _yes(v[contact].mean() >= TARGET_UNKNOWN_OOD) for v in u.values()).rjust(9))
+    print(f'  {ood.name + " free space (not OOD)":<38} {free.sum():8d} ' + ' '.join(
+        f'{100 * v[free].mean():26.2f}' for v in u.values()) + f' {"-":>8} {"":>9}')
+    print('  met: training / calibrated. unknown % by ground-truth CF on the normal runs:')
     for line in by_cf:
         print(line)
     print('  for reference, not used for any choice: unknown % over the whole q grid')
-    print(f'  {"q":>8} ' + ' '.join(f'{r.name:>10}' for r in tests) + f' {"OOD contact":>12}')
+    print(f'  {"":>8} {"training thresholds":^35}  {"calibrated on " + validation.name:^35}')
+    header = ' '.join(f'{r.name:>10}' for r in tests) + f' {"OOD contact":>12}'
+    print(f'  {"q":>8} {header}  {header}')
     for qq in grid:
         with threadpool_limits(limits=1):
             clf = CFClassifier(n_components=args.components, rejection_quantile=qq,
                                **base).fit(train.features[rows], train.truth[rows])
+        cal = copy.deepcopy(rejecting)
+        cal.calibrate_rejection(validation.features[vrows], validation.truth[vrows], qq)
         cells = []
-        for rec in tests:
-            known = rec.truth != OTHER
-            cells.append(100 * clf.is_unknown(clf.log_likelihoods(rec.features[known])).mean())
-        ood_cell = 100 * clf.is_unknown(clf.log_likelihoods(ood.features[contact])).mean()
-        print(f'  {qq:8g} ' + ' '.join(f'{c:10.2f}' for c in cells) + f' {ood_cell:12.2f}')
+        for model in (clf, cal):
+            for rec in tests:
+                known = rec.truth != OTHER
+                cells.append(f'{100 * unknown(model, rec.features[known]).mean():10.2f}')
+            cells.append(f'{100 * unknown(model, ood.features[contact]).mean():12.2f}')
+        print(f'  {qq:8g} ' + ' '.join(cells[:3]) + '  ' + ' '.join(cells[3:]))
     return 0
 
 

@@ -28,7 +28,6 @@ import faulthandler
 import math
 import sys
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -36,8 +35,7 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, WrenchStamped
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                SetParametersResult)
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -49,6 +47,7 @@ from std_srvs.srv import Trigger
 from cf_recognition import model_io
 from cf_recognition.classifier import UNKNOWN
 from cf_recognition.errors import CFRecognitionError, FeatureError, ModelFileError
+from cf_recognition.node_params import Param
 from cf_recognition.pairing import (POSE, REJECT_BACKWARDS, REJECT_REPEATED, STREAMS, WRENCH,
                                     Pair, StampPairer)
 from cf_recognition.ros_convert import (INVALID_FRAME_ID, INVALID_NON_FINITE,
@@ -82,33 +81,6 @@ LATENCY_WINDOW = 4096
 
 class ParameterError(CFRecognitionError, ValueError):
     """A recognizer parameter value that cannot be used."""
-
-
-@dataclass(frozen=True)
-class Param:
-    """One declared parameter: its default (which fixes its type) and descriptor fields."""
-
-    name: str
-    default: Any
-    description: str
-    read_only: bool = False
-    range: tuple[float, float] | None = None
-    choices: tuple[str, ...] = ()
-
-    def descriptor(self) -> ParameterDescriptor:
-        constraints = f'one of {", ".join(self.choices)}' if self.choices else ''
-        desc = ParameterDescriptor(name=self.name, description=self.description,
-                                   read_only=self.read_only,
-                                   additional_constraints=constraints)
-        if self.range is not None:  # numbers only (int or float defaults)
-            low, high = self.range
-            if isinstance(self.default, int):
-                desc.integer_range = [IntegerRange(from_value=int(low), to_value=int(high),
-                                                   step=1)]
-            else:
-                desc.floating_point_range = [FloatingPointRange(
-                    from_value=float(low), to_value=float(high), step=0.0)]
-        return desc
 
 
 #: every parameter of the node; config/recognizer.yaml carries the same defaults

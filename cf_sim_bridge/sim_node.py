@@ -26,20 +26,20 @@ from __future__ import annotations
 import math
 import sys
 import time
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, WrenchStamped
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from std_msgs.msg import String
 
 from cf_recognition.errors import CFRecognitionError
+from cf_recognition.node_params import Param
 from cf_sim_bridge.sim import LwrCornerSim
 from cf_sim_bridge.tasks import load_task
 
@@ -56,37 +56,22 @@ class ParameterError(CFRecognitionError, ValueError):
     """A simulator-node parameter value that cannot be used."""
 
 
-@dataclass(frozen=True)
-class Param:
-    name: str
-    default: Any
-    description: str
-    read_only: bool = True
-    range: tuple[float, float] | None = None
-
-    def descriptor(self) -> ParameterDescriptor:
-        desc = ParameterDescriptor(name=self.name, description=self.description,
-                                   read_only=self.read_only)
-        if self.range is not None:
-            desc.floating_point_range = [FloatingPointRange(
-                from_value=float(self.range[0]), to_value=float(self.range[1]), step=0.0)]
-        return desc
-
-
 #: every parameter of the node; config/lwr_sim.yaml carries the same defaults
 PARAMETERS: tuple[Param, ...] = (
-    Param('task', 'A', "Task to run: a shipped task ('A', 'B', 'short') or a task YAML path."),
-    Param('seed', 0, 'Seed of the first run (variation and sensor noise); run k uses seed + k.'),
+    Param('task', 'A', "Task to run: a shipped task ('A', 'B', 'short') or a task YAML path.",
+          read_only=True),
+    Param('seed', 0, 'Seed of the first run (variation and sensor noise); run k uses seed + k.',
+          read_only=True),
     Param('rate_hz', 100.0, 'FRI sample rate (Hz): one sample per timer tick; must divide '
-          f'the {CONTROL_HZ:g} Hz control rate.', range=(1.0, CONTROL_HZ)),
+          f'the {CONTROL_HZ:g} Hz control rate.', read_only=True, range=(1.0, CONTROL_HZ)),
     Param('realtime_factor', 1.0, 'Simulated time per wall-clock time: the timer runs at '
-          'rate_hz x realtime_factor.', range=(0.01, 20.0)),
+          'rate_hz x realtime_factor.', read_only=True, range=(0.01, 20.0)),
     Param('end_of_task', 'loop', "At the end of the task: 'loop' (next run, seed + 1) or "
-          "'stop' (stop publishing).", read_only=False),
-    Param('wrench_frame_id', 'tool', 'header.frame_id of fri/wrench.', read_only=False),
-    Param('pose_frame_id', 'base', 'header.frame_id of fri/pose.', read_only=False),
+          "'stop' (stop publishing).", choices=END_OF_TASK_CHOICES),
+    Param('wrench_frame_id', 'tool', 'header.frame_id of fri/wrench.'),
+    Param('pose_frame_id', 'base', 'header.frame_id of fri/pose.'),
     Param('diagnostics_period_s', 1.0, 'Period of the /diagnostics status (s).',
-          range=(0.05, 60.0)),
+          read_only=True, range=(0.05, 60.0)),
 )
 _BY_NAME = {p.name: p for p in PARAMETERS}
 

@@ -241,6 +241,12 @@ def format_calibration(classifier) -> str:
         lines.append(f'{cf:<10} {record["n_samples"][cf]:>8d} {threshold:>12.3f} '
                      f'{100 * record["unknown_fraction"][cf]:>10.2f} '
                      f'{"-" if before is None else f"{100 * before:.2f}":>25}')
+    sparse = [cf for cf, n in record['n_samples'].items() if n * record['quantile'] < 1.0]
+    if sparse:
+        lines.append(f'note: {", ".join(sparse)} have fewer than 1/q = '
+                     f'{1.0 / record["quantile"]:.0f} calibration samples: their threshold is '
+                     'about their lowest calibration log-likelihood; more calibration '
+                     'recordings make it steadier')
     return '\n'.join(lines)
 
 

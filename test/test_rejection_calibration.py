@@ -181,6 +181,12 @@ def test_train_with_calibration_bag_end_to_end(tmp_path: Path, capsys):
             assert float(table[cf][3]) == pytest.approx(100 * record['unknown_fraction'][cf],
                                                         abs=0.01)
     assert 'training threshold kept' in ' '.join(table['2f-2f'])
+    assert 'note:' not in out  # every calibrated CF has >= 1/q = 100 samples
+    status, out, err = _cli(capsys, 'train', train, '--out', tmp_path / 'q0001.npz',
+                            '--calibration', calibration, '--rejection-quantile', '0.001')
+    assert status == 0, err
+    assert ('note: f-f, fs, v-f have fewer than 1/q = 1000 calibration samples: their '
+            'threshold is about their lowest calibration log-likelihood') in out
 
     # the thresholds are those of the calibration samples under this model's features
     ll = clf.log_likelihoods(model.extractor.transform(cal_samples['wrench'],

@@ -274,43 +274,35 @@ class RecognizerNode(Node):
         """fri/wrench, serialized (``raw=True``): no message object is ever built."""
         start_ns = time.perf_counter_ns()
         row = self._next_row[WRENCH]
-        stamp_ns, frame, reason = read_wrench_cdr(buf, self._wrench_rows[row])
-        if reason is not None:
-            self._reject(WRENCH, reason)
-            return
-        if self._wrench_frame and frame != self._wrench_frame:
-            self._reject(WRENCH, INVALID_FRAME_ID, frame.decode(errors='replace'))
-            return
-        pair = self._pairer.add(WRENCH, stamp_ns, row)
-        if pair is None:
-            if self._pairer.last_rejection is not None:
-                self._reject(WRENCH, self._pairer.last_rejection)
-            else:
-                self._next_row[WRENCH] = (row + 1) % self._ring
-            return
-        self._next_row[WRENCH] = (row + 1) % self._ring
-        self._recognize(WRENCH, pair, start_ns)
+        self._accept(WRENCH, row, read_wrench_cdr(buf, self._wrench_rows[row]),
+                     self._wrench_frame, start_ns)
 
     def _on_pose(self, buf: bytes) -> None:
         """fri/pose, serialized (``raw=True``)."""
         start_ns = time.perf_counter_ns()
         row = self._next_row[POSE]
-        stamp_ns, frame, reason = read_pose_cdr(buf, self._pose_rows[row], self._norm_tol)
+        self._accept(POSE, row, read_pose_cdr(buf, self._pose_rows[row], self._norm_tol),
+                     self._pose_frame, start_ns)
+
+    def _accept(self, stream: int, row: int, read: tuple[int, bytes, str | None],
+                expected_frame: bytes, start_ns: int) -> None:
+        """One unpacked sample of ``stream`` in ring row ``row``: check, pair, recognize."""
+        stamp_ns, frame, reason = read
         if reason is not None:
-            self._reject(POSE, reason)
+            self._reject(stream, reason)
             return
-        if self._pose_frame and frame != self._pose_frame:
-            self._reject(POSE, INVALID_FRAME_ID, frame.decode(errors='replace'))
+        if expected_frame and frame != expected_frame:
+            self._reject(stream, INVALID_FRAME_ID, frame.decode(errors='replace'))
             return
-        pair = self._pairer.add(POSE, stamp_ns, row)
+        pair = self._pairer.add(stream, stamp_ns, row)
         if pair is None:
             if self._pairer.last_rejection is not None:
-                self._reject(POSE, self._pairer.last_rejection)
+                self._reject(stream, self._pairer.last_rejection)
             else:
-                self._next_row[POSE] = (row + 1) % self._ring
+                self._next_row[stream] = (row + 1) % self._ring
             return
-        self._next_row[POSE] = (row + 1) % self._ring
-        self._recognize(POSE, pair, start_ns)
+        self._next_row[stream] = (row + 1) % self._ring
+        self._recognize(stream, pair, start_ns)
 
     def _recognize(self, stream: int, pair: Pair, start_ns: int) -> None:
         engine = self._engine  # one read: a reload swaps the whole engine between samples

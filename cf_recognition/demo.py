@@ -233,12 +233,11 @@ def _live(args, model: Path, live_bag: Path, logs: Path) -> tuple[LiveScore, dic
                        {'output_path': str(live_bag)})
         children.start('recognizer', 'cf_recognition.recognizer_node',
                        {'model_path': str(model), 'smoothing': args.smoothing})
-        # Give the recorder and recognizer a head start on discovery so the first samples land.
-        start = clock()
-        while clock() - start < 3.0:
-            executor.spin_once(timeout_sec=0.05)
+        # The simulator holds the task at its start until the recognizer, the recorder and this
+        # monitor are matched on fri/wrench, so no sample is lost to discovery.
         children.start('lwr_sim', 'cf_sim_bridge.sim_node',
-                       {'task': args.live_task, 'seed': args.live_seed, 'end_of_task': 'stop'})
+                       {'task': args.live_task, 'seed': args.live_seed, 'end_of_task': 'stop',
+                        'wait_for_subscribers': 3, 'wait_timeout_s': FIRST_SAMPLE_TIMEOUT_S - 5})
         start = clock()
         last_print = 0.0
         while True:

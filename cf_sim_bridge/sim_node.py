@@ -72,6 +72,12 @@ PARAMETERS: tuple[Param, ...] = (
     Param('pose_frame_id', 'base', 'header.frame_id of fri/pose.'),
     Param('diagnostics_period_s', 1.0, 'Period of the /diagnostics status (s).',
           read_only=True, range=(0.05, 60.0)),
+    Param('wait_for_subscribers', 0, 'Hold the task at its start until fri/wrench has this many '
+          'subscribers (0: start at once), so that the first samples are not published '
+          'before DDS discovery has matched the recorder and recognizer.', read_only=True,
+          range=(0, 100)),
+    Param('wait_timeout_s', 30.0, 'Start anyway (with a warning) after waiting this long for '
+          'subscribers (s).', read_only=True, range=(0.0, 3600.0)),
 )
 _BY_NAME = {p.name: p for p in PARAMETERS}
 
@@ -128,6 +134,8 @@ class LwrSimNode(Node):
         self._report_s = time.monotonic()
         period_s = 1.0 / (settings['rate_hz'] * settings['realtime_factor'])
         self._period_s = period_s
+        self._waiting_since_s: float | None = (time.monotonic()
+                                              if settings['wait_for_subscribers'] > 0 else None)
         self._timer = self.create_timer(period_s, self._tick)
         self._diag_timer = self.create_timer(settings['diagnostics_period_s'], self._report)
         self.get_logger().info(
@@ -150,8 +158,25 @@ class LwrSimNode(Node):
         self._settings = settings
         return SetParametersResult(successful=True)
 
+    def _still_waiting(self, now_s: float) -> bool:
+        """True while the task is held at its start for subscribers to be matched."""
+        wanted = self._settings['wait_for_subscribers']
+        matched = self._wrench_pub.get_subscription_count()
+        if matched >= wanted:
+            self.get_logger().info(f'{matched} subscriber(s) on {WRENCH_TOPIC}: starting')
+        elif now_s - self._waiting_since_s > self._settings['wait_timeout_s']:
+            self.get_logger().warning(
+                f'only {matched} of {wanted} subscriber(s) on {WRENCH_TOPIC} after '
+                f"{self._settings['wait_timeout_s']:g} s: starting anyway")
+        else:
+            return True
+        self._waiting_since_s = None
+        return False
+
     def _tick(self) -> None:
         now_s = time.monotonic()
+        if self._waiting_since_s is not None and self._still_waiting(now_s):
+            return
         if self._last_tick_s is not None:
             self._intervals_s.append(now_s - self._last_tick_s)
         self._last_tick_s = now_s
@@ -200,6 +225,10 @@ class LwrSimNode(Node):
         status = DiagnosticStatus(name=f'{self.get_name()}: simulator', hardware_id='pybullet')
         if self.finished:
             status.level, status.message = DiagnosticStatus.OK, 'task finished, stopped'
+        elif self._waiting_since_s is not None:
+            status.level = DiagnosticStatus.OK
+            status.message = (f"waiting for {self._settings['wait_for_subscribers']} "
+                              f'subscriber(s) on {WRENCH_TOPIC}')
         elif rate < 0.9 * target:
             status.level = DiagnosticStatus.WARN
             status.message = f'publishing at {rate:.1f} Hz, below {target:.1f} Hz'

@@ -20,3 +20,8 @@ lwr_sim:
     pose_frame_id: base
     # Period of the /diagnostics status (s).
     diagnostics_period_s: 1.0
+    # Hold the task at its start until fri/wrench has this many subscribers (0: start at
+    # once), so the first samples are not lost to DDS discovery; start anyway after
+    # wait_timeout_s seconds.
+    wait_for_subscribers: 0
+    wait_timeout_s: 30.0

@@ -108,3 +108,32 @@ def test_live_parameter_changes_are_validated(rclpy_context):
         assert not node.set_parameters([Parameter('seed', value=5)])[0].successful  # read-only
     finally:
         node.destroy_node()
+
+
+def test_task_waits_for_its_subscribers(rclpy_context):
+    """wait_for_subscribers=2: nothing is published (and the task does not advance) until a
+    second fri/wrench subscriber is matched; then samples flow from the task's start."""
+    sim = LwrSimNode(context=rclpy_context, parameter_overrides=[
+        Parameter('task', value='short'), Parameter('wait_for_subscribers', value=2)])
+    probe = Node('wait_probe', context=rclpy_context)
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    executor.add_node(sim)
+    executor.add_node(probe)
+    got = []
+    try:
+        probe.create_subscription(WrenchStamped, 'fri/wrench', got.append,
+                                  qos_profile_sensor_data)
+        end = time.monotonic() + 1.0
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.02)
+        assert sim.samples == 0 and sim.sim.time_s == 0.0 and not got
+        probe.create_subscription(WrenchStamped, 'fri/wrench', lambda m: None,
+                                  qos_profile_sensor_data)
+        deadline = time.monotonic() + 10.0
+        while len(got) < 20 and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.02)
+        assert len(got) >= 20 and sim.samples >= 20
+    finally:
+        executor.shutdown()
+        probe.destroy_node()
+        sim.destroy_node()

@@ -17,7 +17,7 @@ DEMO_ARGS ?=
 venv: $(STAMP)
 
 $(STAMP): setup.py setup.cfg package.xml
-	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	test -x $(PY) || $(PYTHON) -m venv $(VENV) || { echo 'cannot create $(VENV): on Debian, apt-get install python3-venv' >&2; exit 1; }
 	$(PY) -m pip install --quiet --upgrade pip setuptools wheel
 	$(PY) -m pip install --quiet -e '.[ros,test]'
 	touch $@

@@ -452,9 +452,16 @@ class CFClassifier:
         """Most probable CF per row of X (n, d) -> ndarray (n,) of str.
 
         reject_unknown : label rows below every CF's threshold :data:`UNKNOWN` instead.
+
+        A row that no CF gives any likelihood at all (log p = -inf for every CF: finite but
+        absurdly far from every model) is :data:`UNKNOWN` whatever ``reject_unknown`` says:
+        naming a CF for it would be arbitrary.
         """
         ll = self.log_likelihoods(X)
-        winners = np.asarray(self.labels_ + (UNKNOWN,))[np.argmax(ll + self.log_priors_, axis=1)]
+        scores = ll + self.log_priors_
+        winner = np.argmax(scores, axis=1)
+        winner[scores.max(axis=1) == -np.inf] = len(self.labels_)
+        winners = np.asarray(self.labels_ + (UNKNOWN,))[winner]
         if reject_unknown:
             winners[self.is_unknown(ll)] = UNKNOWN
         return winners

@@ -91,6 +91,8 @@ def predict_dataset(model, dataset, smoothing: str = 'none', dwell_time_s: float
     else:
         raise CFRecognitionError(f"smoothing must be 'none' or 'hmm', got {smoothing!r}")
     predicted = labels[np.argmax(scores, axis=1)].astype(object)
+    # No CF gives the sample any likelihood (as CFClassifier.predict): not an arbitrary CF.
+    predicted[scores.max(axis=1) == -np.inf] = UNKNOWN
     if reject_unknown:
         predicted[clf.is_unknown(log_likelihoods)] = UNKNOWN
     return predicted.astype(str), used
@@ -105,6 +107,7 @@ def summarise(truth: np.ndarray, predicted: np.ndarray, labels: tuple[str, ...],
     """
     from cf_recognition.classifier import UNKNOWN
 
+    with_unknown = with_unknown or bool(np.any(predicted == UNKNOWN))
     columns = list(labels) + ([UNKNOWN] if with_unknown else [])
     column_of = {c: i for i, c in enumerate(columns)}
     scored = np.isin(truth, labels)

@@ -228,3 +228,24 @@ def test_from_fitted_rebuilds_the_same_scores():
     again = CFClassifier.from_fitted(clf.get_params(), clf.labels_, clf.feature_mean_,
                                      clf.feature_scale_, clf.log_priors_, mixtures)
     assert np.array_equal(again.log_likelihoods(X), clf.log_likelihoods(X))
+
+
+def test_a_sample_absurdly_far_from_every_cf_is_unknown_not_an_arbitrary_cf():
+    """Finite but huge values overflow inside the stacked matmul (inf - inf); that must give
+    log p = -inf for every CF (no NaN) and the label 'unknown', in the batch and one-sample
+    paths alike, while ordinary rows are untouched."""
+    rng = np.random.default_rng(0)
+    X = np.vstack([rng.normal(0.0, 1.0, (200, 12)), rng.normal(3.0, 1.0, (200, 12))])
+    y = np.array(['a'] * 200 + ['b'] * 200)
+    for structure in ('joint', 'per_signal'):
+        clf = CFClassifier(n_components=2, structure=structure).fit(X, y)
+        Z = X[:3].copy()
+        Z[0, 6] = 1e200
+        with np.errstate(over='ignore', invalid='ignore'):
+            ll = clf.log_likelihoods(Z)
+            one = clf.log_likelihoods_one(Z[0])
+            winners = clf.predict(Z)
+        assert not np.isnan(ll).any() and np.all(ll[0] == -np.inf)
+        assert np.all(one == -np.inf)
+        assert winners[0] == UNKNOWN
+        assert list(winners[1:]) == list(clf.predict(X[1:3]))

@@ -242,3 +242,16 @@ def test_plots_rejection_and_auto_components(tmp_path: Path, capsys, bags):
     status, _, err = _cli(capsys, 'evaluate', tmp_path / 'plain.npz', bags['test_mcap'],
                           '--reject-unknown')
     assert status == 2 and 'no rejection thresholds' in err
+
+
+def test_summary_counts_unknown_without_rejection_when_no_cf_explains_a_sample():
+    """predict() names 'unknown' for a sample no CF gives any likelihood; the summary must
+    count it (an 'unknown' column) instead of failing on a label it has no column for."""
+    from cf_recognition.evaluator import summarise
+
+    truth = np.array(['a', 'a', 'b', 'b'])
+    predicted = np.array(['a', 'unknown', 'b', 'a'])
+    result = summarise(truth, predicted, ('a', 'b'))
+    assert result['confusion_columns'] == ['a', 'b', 'unknown']
+    assert result['confusion'] == [[1, 0, 1], [1, 1, 0]]
+    assert result['csr'] == 0.5 and result['unknown']['n_samples'] == 1

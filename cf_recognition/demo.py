@@ -45,7 +45,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--out', type=Path, default=Path('out/demo'),
                         help='folder for bags, model, plots and logs (default: %(default)s)')
     parser.add_argument('--train-task', default='A', help='task of the training run (default: A)')
-    parser.add_argument('--train-seed', type=int, default=1, help='seed of the training run')
+    parser.add_argument('--train-seeds', type=int, nargs='+', default=[1], metavar='SEED',
+                        help='seeds of the training runs: one (default: 1, as the paper) or '
+                        'several demonstrations (e.g. 1 6 7), which generalise better')
     parser.add_argument('--live-task', default='A', help='task of the live run (default: A)')
     parser.add_argument('--live-seed', type=int, default=2,
                         help='seed of the live run (a different run from the training one)')
@@ -294,20 +296,25 @@ def run(args: argparse.Namespace) -> int:
     logs, plots = out / 'logs', out / 'plots'
     for folder in (out, logs, plots):
         folder.mkdir(parents=True, exist_ok=True)
-    train_bag = out / f'train_{args.train_task}_seed{args.train_seed}'
+    train_bags = [out / f'train_{args.train_task}_seed{seed}' for seed in args.train_seeds]
+    if args.live_seed in args.train_seeds:
+        raise DemoError(f'--live-seed {args.live_seed} is also a training seed: the live run '
+                        'must be a run the model has not seen')
     live_bag = out / f'live_{args.live_task}_seed{args.live_seed}'
     model = out / 'model.npz'
     t0 = time.monotonic()
 
-    _step(f'1/4 simulating a training run of task {args.train_task} (seed {args.train_seed}), '
-          'headless')
-    shutil.rmtree(train_bag, ignore_errors=True)
-    simulate_to_bag(load_task(args.train_task), args.train_seed, train_bag, progress=True)
+    seeds = ', '.join(str(seed) for seed in args.train_seeds)
+    _step(f'1/4 simulating {len(train_bags)} training run(s) of task {args.train_task} '
+          f'(seed {seeds}), headless')
+    for seed, train_bag in zip(args.train_seeds, train_bags):
+        shutil.rmtree(train_bag, ignore_errors=True)
+        simulate_to_bag(load_task(args.train_task), seed, train_bag, progress=True)
 
     _step('2/4 training the EM-GMM model')
     model.unlink(missing_ok=True)
     status = _run_subcommand('cf_recognition.trainer',
-                             [str(train_bag), '--out', str(model),
+                             [*map(str, train_bags), '--out', str(model),
                               '--components', str(args.components)])
     if status:
         return status
@@ -337,7 +344,7 @@ def run(args: argparse.Namespace) -> int:
         'live_other': score.n_other,
         'live_per_cf': {cf: hits / total for cf, (hits, total) in score.per_cf.items()},
         'exit_codes': codes, 'pids': pids, 'interrupted': interrupted,
-        'train_bag': str(train_bag), 'live_bag': str(live_bag), 'model': str(model),
+        'train_bags': [str(b) for b in train_bags], 'live_bag': str(live_bag), 'model': str(model),
     }
     (out / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
     if live_bag.exists():
@@ -347,8 +354,8 @@ def run(args: argparse.Namespace) -> int:
         _run_subcommand('cf_recognition.evaluator', eval_args)
     if not args.no_plots:
         _run_subcommand('cf_sim_bridge.plot_run',
-                        [str(train_bag), '--out', str(plots / 'training_run.png')])
-    print(f'\ntraining bag: {train_bag}\nlive bag:     {live_bag}\nmodel:        {model}\n'
+                        [str(train_bags[0]), '--out', str(plots / 'training_run.png')])
+    print(f'\ntraining bag: {", ".join(map(str, train_bags))}\nlive bag:     {live_bag}\nmodel:        {model}\n'
           f'plots:        {plots}\nlogs:         {logs}\nsummary:      {out / "summary.json"}\n'
           f'took {time.monotonic() - t0:.0f} s\n'
           'watch it live: run `make demo` (or the nodes) and, with ROS 2 sourced, '

@@ -42,7 +42,7 @@ def _alive(pid: int) -> bool:
 
 
 def test_quick_demo_recognises_live_and_every_process_exits(tmp_path, ros_domain_id):
-    proc = _demo(tmp_path / 'demo')
+    proc = _demo(tmp_path / 'demo', '--train-seeds', '1', '3')
     output, _ = proc.communicate(timeout=240)
     assert proc.returncode == 0, output[-3000:]
     summary = json.loads((tmp_path / 'demo' / 'summary.json').read_text())
@@ -51,6 +51,7 @@ def test_quick_demo_recognises_live_and_every_process_exits(tmp_path, ros_domain
     assert summary['live_samples_scored'] > 500, output[-3000:]
     assert summary['live_csr'] >= LIVE_CSR_FLOOR, output[-3000:]
     assert 'live CSR' in output
+    assert [Path(b).name for b in summary['train_bags']] == ['train_B_seed1', 'train_B_seed3']
     # The recorder's bag of the live run is readable and holds the live samples.
     live = load_dataset([summary['live_bag']])
     assert len(live.labels) >= summary['live_samples_scored'] * 0.9
@@ -76,3 +77,11 @@ def test_ctrl_c_stops_every_process_and_keeps_the_bag_readable(tmp_path, ros_dom
     assert not any(_alive(pid) for pid in summary['pids'].values())
     live = load_dataset([summary['live_bag']])
     assert len(live.labels) > 50
+
+
+def test_the_live_run_must_not_be_a_training_run(tmp_path, capsys):
+    from cf_recognition import cli
+
+    assert cli.main(['demo', '--out', str(tmp_path / 'demo'), '--train-seeds', '1', '2',
+                     '--live-seed', '2']) == 2
+    assert 'also a training seed' in capsys.readouterr().err

@@ -43,15 +43,13 @@ def ns_to_stamp(stamp_ns: int) -> Time:
     return Time(sec=sec, nanosec=nanosec)
 
 
-def read_wrench_into(msg: WrenchStamped, out: np.ndarray) -> str | None:
-    """Copy (fx, fy, fz, tx, ty, tz) in N and N m into ``out`` (shape (6,)).
+def store_wrench(values: tuple, out: np.ndarray) -> str | None:
+    """Check (fx, fy, fz, tx, ty, tz) in N and N m and copy them into ``out`` (shape (6,)).
 
     Returns None if the values are usable, else the reason (``INVALID_NON_FINITE``); ``out``
-    is left untouched then.
+    is left untouched then. The one check of every wrench reader.
     """
-    f = msg.wrench.force
-    t = msg.wrench.torque
-    fx, fy, fz, tx, ty, tz = f.x, f.y, f.z, t.x, t.y, t.z
+    fx, fy, fz, tx, ty, tz = values
     total = fx + fy + fz + tx + ty + tz
     if total - total != 0.0:  # NaN or inf anywhere (or a sum beyond 1e308)
         return INVALID_NON_FINITE
@@ -64,16 +62,14 @@ def read_wrench_into(msg: WrenchStamped, out: np.ndarray) -> str | None:
     return None
 
 
-def read_pose_into(msg: PoseStamped, out: np.ndarray, norm_tol: float) -> str | None:
-    """Copy position (x, y, z) in m and quaternion (x, y, z, w) into ``out`` (shape (7,)).
+def store_pose(values: tuple, out: np.ndarray, norm_tol: float) -> str | None:
+    """Check (x, y, z, qx, qy, qz, qw) (m; quaternion x y z w) and copy them into ``out`` (7,).
 
     Returns None if usable, else the reason: ``INVALID_NON_FINITE``, ``INVALID_ZERO_QUATERNION``
     or ``INVALID_UNNORMALISED_QUATERNION`` (| ||q|| - 1 | > ``norm_tol``); ``out`` is left
-    untouched then.
+    untouched then. The one check of every pose reader.
     """
-    p = msg.pose.position
-    q = msg.pose.orientation
-    x, y, z, qx, qy, qz, qw = p.x, p.y, p.z, q.x, q.y, q.z, q.w
+    x, y, z, qx, qy, qz, qw = values
     total = x + y + z + qx + qy + qz + qw
     if total - total != 0.0:
         return INVALID_NON_FINITE
@@ -90,6 +86,20 @@ def read_pose_into(msg: PoseStamped, out: np.ndarray, norm_tol: float) -> str | 
     out[5] = qz
     out[6] = qw
     return None
+
+
+def read_wrench_into(msg: WrenchStamped, out: np.ndarray) -> str | None:
+    """A WrenchStamped message -> ``out`` (6,); None or the reason, as :func:`store_wrench`."""
+    f = msg.wrench.force
+    t = msg.wrench.torque
+    return store_wrench((f.x, f.y, f.z, t.x, t.y, t.z), out)
+
+
+def read_pose_into(msg: PoseStamped, out: np.ndarray, norm_tol: float) -> str | None:
+    """A PoseStamped message -> ``out`` (7,); None or the reason, as :func:`store_pose`."""
+    p = msg.pose.position
+    q = msg.pose.orientation
+    return store_pose((p.x, p.y, p.z, q.x, q.y, q.z, q.w), out, norm_tol)
 
 
 # ------------------------------------------------------------------------- serialized (CDR)
@@ -115,23 +125,14 @@ def read_wrench_cdr(buf: bytes, out: np.ndarray) -> tuple[int, bytes, str | None
     last place (``out`` untouched then).
     """
     try:
-        stamp_ns, frame, (fx, fy, fz, tx, ty, tz) = _unpack_stamped(buf, _WRENCH)
+        stamp_ns, frame, values = _unpack_stamped(buf, _WRENCH)
     except (KeyError, struct.error):
         msg = _deserialize(buf, WrenchStamped)
         if msg is None:
             return 0, b'', INVALID_MALFORMED
         return stamp_to_ns(msg.header.stamp), msg.header.frame_id.encode(), \
             read_wrench_into(msg, out)
-    total = fx + fy + fz + tx + ty + tz
-    if total - total != 0.0:
-        return stamp_ns, frame, INVALID_NON_FINITE
-    out[0] = fx
-    out[1] = fy
-    out[2] = fz
-    out[3] = tx
-    out[4] = ty
-    out[5] = tz
-    return stamp_ns, frame, None
+    return stamp_ns, frame, store_wrench(values, out)
 
 
 def read_pose_cdr(buf: bytes, out: np.ndarray, norm_tol: float
@@ -141,29 +142,14 @@ def read_pose_cdr(buf: bytes, out: np.ndarray, norm_tol: float
     Returns (stamp_ns, frame_id as bytes, None or the reason, as :func:`read_pose_into`).
     """
     try:
-        stamp_ns, frame, (x, y, z, qx, qy, qz, qw) = _unpack_stamped(buf, _POSE)
+        stamp_ns, frame, values = _unpack_stamped(buf, _POSE)
     except (KeyError, struct.error):
         msg = _deserialize(buf, PoseStamped)
         if msg is None:
             return 0, b'', INVALID_MALFORMED
         return stamp_to_ns(msg.header.stamp), msg.header.frame_id.encode(), \
             read_pose_into(msg, out, norm_tol)
-    total = x + y + z + qx + qy + qz + qw
-    if total - total != 0.0:
-        return stamp_ns, frame, INVALID_NON_FINITE
-    norm2 = qx * qx + qy * qy + qz * qz + qw * qw
-    if norm2 < _ZERO_QUATERNION_NORM2:
-        return stamp_ns, frame, INVALID_ZERO_QUATERNION
-    if abs(norm2 ** 0.5 - 1.0) > norm_tol:
-        return stamp_ns, frame, INVALID_UNNORMALISED_QUATERNION
-    out[0] = x
-    out[1] = y
-    out[2] = z
-    out[3] = qx
-    out[4] = qy
-    out[5] = qz
-    out[6] = qw
-    return stamp_ns, frame, None
+    return stamp_ns, frame, store_pose(values, out, norm_tol)
 
 
 def _deserialize(buf: bytes, msg_type):

@@ -53,6 +53,20 @@ def valid_sample_mask(wrench, position, quaternion_xyzw, norm_tol: float = 1e-3)
     return finite & norm_ok
 
 
+def quaternion_product(a, b) -> tuple[float, float, float, float]:
+    """Hamilton product a * b of two quaternions given as (x, y, z, w) scalars.
+
+    The scalar form for per-sample paths (this extractor, the simulator's controller), where a
+    numpy call would cost more than the arithmetic.
+    """
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return (aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz)
+
+
 def _quat_conj_multiply(ref: np.ndarray, q: np.ndarray) -> np.ndarray:
     """conj(ref) (x) q, Hamilton product of xyzw quaternions; ref (4,), q (n, 4) -> (n, 4)."""
     ax, ay, az, aw = -ref[0], -ref[1], -ref[2], ref[3]
@@ -167,11 +181,7 @@ class FeatureExtractor:
         norm = math.sqrt(bx * bx + by * by + bz * bz + bw * bw)
         if not norm > 1e-9:
             raise FeatureError('zero quaternion: the pose carries no orientation')
-        ax, ay, az, aw = self._r
-        x = aw * bx + ax * bw + ay * bz - az * by
-        y = aw * by - ax * bz + ay * bw + az * bx
-        z = aw * bz + ax * by - ay * bx + az * bw
-        w = aw * bw - ax * bx - ay * by - az * bz
+        x, y, z, w = quaternion_product(self._r, (bx, by, bz, bw))
         if w < 0.0:
             x, y, z, w = -x, -y, -z, -w
         s = math.sqrt(x * x + y * y + z * z)

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as pb
 
+from cf_recognition.features import quaternion_product
 from cf_sim_bridge.scene import FLANGE_AXIS_IN_CUBE, CornerScene
 
 
@@ -97,12 +98,8 @@ class ImpedanceController:
         twist = jac @ qd_a                                           # (6,) v, w in world
 
         # rotation error e_R = rotation vector of R_d R^T, from q_d * q^-1 (world frame)
-        x1, y1, z1, w1 = quaternion_d
-        x2, y2, z2, w2 = -quaternion[0], -quaternion[1], -quaternion[2], quaternion[3]
-        ex = w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2
-        ey = w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2
-        ez = w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2
-        ew = w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2
+        ex, ey, ez, ew = quaternion_product(
+            quaternion_d, (-quaternion[0], -quaternion[1], -quaternion[2], quaternion[3]))
         if ew < 0.0:
             ex, ey, ez, ew = -ex, -ey, -ez, -ew
         sin_half = math.sqrt(ex * ex + ey * ey + ez * ez)

@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pybullet as pb
 
+from cf_recognition.features import quaternion_product
 from cf_sim_bridge.controller import ImpedanceController, ImpedanceGains
 from cf_sim_bridge.fri import FriEstimator, FriNoiseModel
 from cf_sim_bridge.guidance import OperatorGuidance
@@ -203,12 +204,7 @@ class LwrCornerSim:
         velocity = ((position_d[0] - p0[0]) * inv_dt, (position_d[1] - p0[1]) * inv_dt,
                     (position_d[2] - p0[2]) * inv_dt)
         # q_d * q0^-1 (world frame), small angle: w = 2 vec / dt, sign of the shorter turn
-        x1, y1, z1, w1 = quaternion_d
-        x2, y2, z2, w2 = -q0[0], -q0[1], -q0[2], q0[3]
-        ex = w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2
-        ey = w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2
-        ez = w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2
-        ew = w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2
+        ex, ey, ez, ew = quaternion_product(quaternion_d, (-q0[0], -q0[1], -q0[2], q0[3]))
         f = (2.0 if ew >= 0.0 else -2.0) * inv_dt
         return velocity, (f * ex, f * ey, f * ez)
 

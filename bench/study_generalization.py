@@ -21,10 +21,10 @@ B run, none of them a training run of any pair. Methods, all on the same feature
 * ``default + hmm``: the default model with the sticky-HMM filter (``--smoothing hmm``).
 
 It prints median / worst CSR per method, demos and test task; the 3-demo minus 1-demo CSR of
-the same test run; the ``cv_csr`` that ``train`` reports against the held-out CSR; what the
-selection chose per CF; and the training time (bag reading included) beside scikit-learn's
-fit time of the paper's model. Nothing is chosen on these runs: selection inside ``train``
-sees only the training bags.
+the same test run; the ``cv_csr`` and the expected CSR on a repeat (``next_run_csr``) that
+``train`` reports against the held-out CSR; what the selection chose per CF; and the
+training time (bag reading included) beside scikit-learn's fit time of the paper's model.
+Nothing is chosen on these runs: selection inside ``train`` sees only the training bags.
 
     nice .venv/bin/python bench/study_generalization.py [--cache DIR] [--pairs 8]
         [--seed-base 100] [--motion programmed|guided]
@@ -180,9 +180,9 @@ def main() -> int:
                     by_run[(name, demos, task, p)] = value
                     if cv is not None:
                         cv_vs[(name, demos, task)].append(cv['cv_csr'] - value)
-                        repeat = (cv.get('cv_csr_by_folds') or {}).get('recordings')
-                        if name == 'default' and repeat is not None:
-                            cv_vs[('  leave-one-out part', demos, task)].append(repeat - value)
+                        nxt = cv.get('next_run')
+                        if name in ('default', 'default, loglik') and nxt:
+                            cv_vs[(name + ', next_run', demos, task)].append(nxt['csr'] - value)
                     if name == 'default':
                         predicted, _ = predict_dataset(model, test, smoothing='hmm')
                         value = csr(predicted, test.labels, clf.labels_)
@@ -233,8 +233,10 @@ def main() -> int:
                                   - by_run[('default', 1, task, p)]
                                   for p in range(1, n + 1)]) * 100]))
     print()
-    print('cv_csr (train) minus held-out CSR (points), median [worst |diff|]:')
-    for name in ('default', '  leave-one-out part', 'default, loglik'):
+    print('cv_csr, and the expected CSR on a repeat (next_run_csr: leave one bag out; with '
+          'one bag the training run re-scored with simulated offsets), of train minus the '
+          'held-out CSR (points), median [worst |diff|]:')
+    for name in ('default', 'default, next_run', 'default, loglik', 'default, loglik, next_run'):
         for demos in (1, 3):
             if not cv_vs[(name, demos, 'A')]:
                 continue
@@ -242,7 +244,7 @@ def main() -> int:
             for task in ('A', 'B'):
                 d = np.array(cv_vs[(name, demos, task)]) * 100
                 parts.append(f'task {task} {np.median(d):+.2f} [{np.abs(d).max():.2f}]')
-            print(f'  {name:<20} {demos} demo(s): ' + ', '.join(parts))
+            print(f'  {name:<26} {demos} demo(s): ' + ', '.join(parts))
     print()
     print('selected per CF by the default (n_components, covariance, reg_covar, prior '
           'strength: times chosen over the pairs):')

@@ -170,3 +170,63 @@ def test_run_to_run_bias_is_the_rms_of_the_per_run_per_cf_means():
     np.testing.assert_allclose(bias['force_n'], [1.0, 0.0, 0.0], atol=2e-3)
     np.testing.assert_allclose(bias['torque_nm'], [0.2, 0.0, 0.0], atol=2e-3)
     assert bias['force_axis_n'] == pytest.approx(1.0 / np.sqrt(3), abs=2e-3)
+
+
+def test_the_next_run_estimate_of_one_recording_matches_runs_with_new_offsets():
+    """One recording: no copy to hold out, so the expected CSR of a repeat is the training
+    samples re-classified with the offset drawn anew. In a world whose offsets are what the
+    model assumes, it matches the mean CSR of new runs, and a larger offset lowers it."""
+    rng = np.random.default_rng(SEED)
+
+    def run(offset, n=300):     # two CFs apart in the first force only, the same poses
+        X = rng.normal(0.0, 1.0, (2 * n, 12))
+        X[:n, :6] *= 0.3
+        X[n:, 0] += 3.0
+        return X + offset, np.array(['contact'] * n + ['free'] * n)
+
+    X, y = run(np.zeros(12))
+    s = 0.6
+    bias = [s] * 6 + [0.0] * 6
+    clf = CFClassifier(n_components='auto', bias_std=bias).fit(X, y)
+    estimate = clf.cv_report_['next_run']
+    assert 'simulated run-to-run wrench offsets' in estimate['method']
+    runs = []
+    for _ in range(100):    # the next run's offset against the training run's: N(0, 2 s^2)
+        shift = np.zeros(12)
+        shift[:6] = rng.normal(0.0, s * np.sqrt(2.0), 6)
+        Xn, yn = run(shift)
+        runs.append(clf.score(Xn, yn))
+    assert 0.6 < np.mean(runs) < 0.99                    # the offset matters here
+    # both are means over random offsets (the runs' standard error here about 0.01, the
+    # estimate's 16 draws of two CFs' offsets about 0.02)
+    assert abs(estimate['csr'] - np.mean(runs)) < 0.05
+    again = CFClassifier(n_components='auto', bias_std=bias).fit(X, y)
+    assert again.cv_report_['next_run'] == estimate       # deterministic
+    small = CFClassifier(n_components='auto', bias_std=[0.1] * 6 + [0.0] * 6).fit(X, y)
+    assert small.cv_report_['next_run']['csr'] > estimate['csr'] + 0.05
+    plain = CFClassifier(n_components='auto').fit(X, y)
+    assert plain.cv_report_['next_run']['csr'] == plain.score(X, y)
+    assert 'no run-to-run offset assumed' in plain.cv_report_['next_run']['method']
+
+
+def test_the_next_run_estimate_of_several_recordings_leaves_one_out():
+    rng = np.random.default_rng(SEED)
+    runs = [_run(rng, np.r_[rng.normal(0.0, 0.3, 6), np.zeros(6)]) for _ in range(3)]
+    X = np.vstack([r[0] for r in runs])
+    y = np.concatenate([r[1] for r in runs])
+    groups = np.repeat(np.arange(3), len(runs[0][1]))
+    clf = CFClassifier(n_components='auto', bias_std=[0.3] * 6 + [0.0] * 6).fit(X, y, groups)
+    report = clf.cv_report_
+    assert report['next_run'] == {'csr': report['cv_csr_by_folds']['recordings'],
+                                  'method': 'leave one recording out'}
+
+
+def test_train_prints_the_next_run_estimate(tmp_path, capsys, bag):
+    status, out, err = _train(capsys, bag, tmp_path / 'd.npz')
+    assert status == 0, err
+    result = json.loads(out)
+    assert 0.0 < result['next_run_csr'] <= 1.0
+    assert f'expected CSR on a repeat of the demonstrations: {100 * result["next_run_csr"]:.2f} %' \
+        in err
+    assert load_model(tmp_path / 'd.npz').classifier.cv_report_['next_run']['csr'] == \
+        result['next_run_csr']

@@ -499,6 +499,10 @@ def format_cv_report(cv: dict, fit_report: list[dict]) -> str:
     if by:
         lines.append('  of which ' + '; '.join(
             f'{FOLD_MEANING.get(name, name)} {100 * value:.2f} %' for name, value in by.items()))
+    nxt = cv.get('next_run')
+    if nxt:
+        lines.append(f'expected CSR on a repeat of the demonstrations: {100 * nxt["csr"]:.2f} % '
+                     f'({nxt["method"]})')
     lines.append(f'{"CF":<10} {"cv CSR %":>8} {"components":>10} {"covariance":>10} '
                  f'{"reg_covar":>9} {"prior":>6}  folds')
     for r in fit_report:
@@ -659,6 +663,9 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
             'wrench_bias_std': None if clf.bias_std is None else list(clf.bias_std[:6]),
             'cv_csr': None if cv is None else cv['cv_csr'],
             'cv_csr_by_folds': None if cv is None else cv.get('cv_csr_by_folds') or None,
+            'next_run_csr': None if not (cv or {}).get('next_run') else cv['next_run']['csr'],
+            'next_run_method': (None if not (cv or {}).get('next_run')
+                                else cv['next_run']['method']),
             'cv_per_cf': None if cv is None else cv['cv_per_cf'],
             'folds': None if cv is None else cv['folds'],
             'cv_criterion': None if cv is None else cv['criterion'],

@@ -382,6 +382,8 @@ class CFClassifier(ParamsMixin):
                           'or tol', ConvergenceWarning, stacklevel=2)
         self._build_fast_path()
         train_ll = self.log_likelihoods(X)
+        if self.cv_report_ is not None:
+            self.cv_report_['next_run'] = self._next_run_estimate(X, labels, groups, train_ll)
         self.rejection_thresholds_: np.ndarray | None = None
         self.rejection_calibration_: dict | None = None
         if self.rejection_quantile is not None:
@@ -392,6 +394,57 @@ class CFClassifier(ParamsMixin):
             entry['mean_log_likelihood'] = float(np.mean(train_ll[m, i]))
         self.fit_report_ = report
         return self
+
+    #: simulated offset draws of the one-recording next-run estimate
+    NEXT_RUN_DRAWS = 16
+
+    def _next_run_estimate(self, X, labels, groups, train_ll) -> dict:
+        """The CSR to expect on a repeat of the demonstrations: {'csr', 'method'}.
+
+        With two or more recordings, the CSR of leaving one recording out (the 'recordings'
+        folds of the cross-validation). With one (or with only the 'parts' folds), no copy
+        can be held out; the held-out visits and time blocks stand for poses no recording
+        shows, and are far below a repeat. The estimate is then the training samples
+        re-classified by the final model with the run-to-run wrench offset the model assumes
+        (``bias_std``) drawn anew: per recording and CF one offset ~ N(0, 2 s**2 / K) (the
+        training samples already carry their own; docs/architecture.md, "Expected CSR on the
+        next run"), ``NEXT_RUN_DRAWS`` draws, their mean. Its figures against held-out runs
+        are in the README.
+        """
+        report = self.cv_report_ or {}
+        n_rec = 1 if groups is None else int(np.unique(groups).size)
+        by_folds = report.get('cv_csr_by_folds') or {}
+        if n_rec >= 2 and 'recordings' in by_folds:
+            return {'csr': by_folds['recordings'], 'method': 'leave one recording out'}
+        if n_rec >= 2 and self.cv_scheme == 'recordings' and report.get('cv_csr') is not None:
+            return {'csr': report['cv_csr'], 'method': 'leave one recording out'}
+        names = np.asarray(self.labels_)
+        truth = np.asarray(labels).astype(str)
+        if self.bias_std is None or not np.any(self.bias_std):
+            predicted = names[np.argmax(train_ll + self.log_priors_, axis=1)]
+            return {'csr': float(np.mean(predicted == truth)),
+                    'method': 'the training samples re-classified (no run-to-run offset '
+                              'assumed: --wrench-bias-std 0)'}
+        std = np.asarray(self.bias_std, dtype=np.float64)
+        rec = np.zeros(truth.shape[0], dtype=np.int64) if groups is None else \
+            np.unique(np.asarray(groups), return_inverse=True)[1].ravel()
+        # one offset per (recording, CF), scaled by the recordings K holding the CF
+        cf_index = np.searchsorted(names, truth)
+        cell = rec * len(names) + cf_index
+        cells, where = np.unique(cell, return_inverse=True)
+        k_of_cf = np.array([max(1, np.unique(rec[truth == cf]).size) for cf in names])
+        scale = std[None, :] * np.sqrt(2.0 / k_of_cf[cells % len(names)])[:, None]
+        seed = self.random_state if isinstance(self.random_state, (int, np.integer)) else 0
+        rng = np.random.default_rng([int(seed), 1])
+        correct = 0.0
+        for _ in range(self.NEXT_RUN_DRAWS):
+            offsets = rng.standard_normal((cells.size, X.shape[1])) * scale
+            ll = self._stacked.score(X + offsets[where])
+            correct += float(np.mean(names[np.argmax(ll + self.log_priors_, axis=1)] == truth))
+        return {'csr': correct / self.NEXT_RUN_DRAWS,
+                'method': 'the training samples re-classified with simulated run-to-run '
+                          f'wrench offsets ({self.NEXT_RUN_DRAWS} draws of --wrench-bias-std; '
+                          'no copy to hold out)'}
 
     def _check_component_support(self, cf_labels, masks, d: int) -> None:
         """'auto': an error when a CF has fewer than d + 1 samples (what its smallest

@@ -27,13 +27,14 @@ training time (bag reading included) beside scikit-learn's fit time of the paper
 Nothing is chosen on these runs: selection inside ``train`` sees only the training bags.
 
     nice .venv/bin/python bench/study_generalization.py [--cache DIR] [--pairs 8]
-        [--seed-base 100] [--motion programmed|guided]
+        [--seed-base 100[,B2,...]] [--motion programmed|guided]
 
 Seeds (none used elsewhere in the repository): with ``--seed-base`` B (default 100), training
 runs A B+1..B+8, test runs A B+11..B+18 and B B+21..B+28; pair p trains on A B+p (1 demo) or
-A B+p and the next two training runs, cyclic (3 demos). The README's figures come from base
-100 and, for a set of held-out runs nobody had looked at when the default was settled, 500.
-Bags are cached in ``--cache`` (default /tmp/cf_generalization_bags), never the repository.
+A B+p and the next two training runs, cyclic (3 demos). Several bases (comma-separated) pool
+their pairs. The README's figures come from bases 500, 700 and 900: held-out runs nobody had
+looked at when the default was settled. Bags are cached in ``--cache`` (default
+/tmp/cf_generalization_bags), never the repository.
 """
 from __future__ import annotations
 
@@ -95,8 +96,10 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('--cache', type=Path, default=Path('/tmp/cf_generalization_bags'))
     parser.add_argument('--pairs', type=int, default=8)
-    parser.add_argument('--seed-base', type=int, default=100,
-                        help='seeds: training base+1.., tests base+11.. (A) and base+21.. (B)')
+    parser.add_argument('--seed-base', default='100',
+                        type=lambda text: [int(b) for b in text.split(',')],
+                        help='seeds: training base+1.., tests base+11.. (A) and base+21.. (B); '
+                             'several bases, comma-separated, pool their pairs')
     parser.add_argument('--motion', choices=('programmed', 'guided'), default=None,
                         help="the simulator's motion (default: the tasks', programmed); use "
                              'a --cache of its own per motion')
@@ -115,10 +118,9 @@ def main() -> int:
     from cf_recognition.io.dataset import load_dataset
 
     n = args.pairs
-    base = args.seed_base
-    train_seeds = [base + p for p in range(1, n + 1)]
-    specs = ([('A', s) for s in train_seeds] + [('A', base + 10 + p) for p in range(1, n + 1)]
-             + [('B', base + 20 + p) for p in range(1, n + 1)])
+    pairs = [(base, p) for base in args.seed_base for p in range(1, n + 1)]
+    specs = [spec for base, p in pairs
+             for spec in (('A', base + p), ('A', base + 10 + p), ('B', base + 20 + p))]
     paths = ensure_bags(specs, args.cache, args.motion)
     cache: dict = {}
 
@@ -146,10 +148,10 @@ def main() -> int:
     times = collections.defaultdict(list)      # demos -> [train s incl. reading]
     sk_times = collections.defaultdict(list)
     latency_us = collections.defaultdict(list)  # demos -> per-sample scoring, default model
-    for p in range(1, n + 1):
-        i = p - 1
-        demo_sets = {1: [('A', train_seeds[i])],
-                     3: [('A', train_seeds[(i + j) % n]) for j in range(3)]}
+    for pair in pairs:
+        base, p = pair
+        demo_sets = {1: [('A', base + p)],
+                     3: [('A', base + 1 + (p - 1 + j) % n) for j in range(3)]}
         tests = {'A': ('A', base + 10 + p), 'B': ('B', base + 20 + p)}
         for demos, bags in demo_sets.items():
             for name, kw in methods.items():
@@ -177,7 +179,7 @@ def main() -> int:
                     predicted, _ = predict_dataset(model, test)
                     value = csr(predicted, test.labels, clf.labels_)
                     rows[(name, demos, task)].append(value)
-                    by_run[(name, demos, task, p)] = value
+                    by_run[(name, demos, task, pair)] = value
                     if cv is not None:
                         cv_vs[(name, demos, task)].append(cv['cv_csr'] - value)
                         nxt = cv.get('next_run')
@@ -187,7 +189,7 @@ def main() -> int:
                         predicted, _ = predict_dataset(model, test, smoothing='hmm')
                         value = csr(predicted, test.labels, clf.labels_)
                         rows[('default + hmm', demos, task)].append(value)
-                        by_run[('default + hmm', demos, task, p)] = value
+                        by_run[('default + hmm', demos, task, pair)] = value
                 if name == '--preset paper':
                     try:
                         from sklearn.mixture import GaussianMixture as SkGMM
@@ -209,13 +211,13 @@ def main() -> int:
                 test = dataset([spec])
                 value = csr(sgb.predict(test.features(fe)), test.labels, sgb.labels_)
                 rows[('SGB', demos, task)].append(value)
-                by_run[('SGB', demos, task, p)] = value
-        print(f'  pair {p}/{n} done', file=sys.stderr, flush=True)
+                by_run[('SGB', demos, task, pair)] = value
+        print(f'  pair {pairs.index(pair) + 1}/{len(pairs)} done', file=sys.stderr, flush=True)
 
     order = ['default', '--wrench-bias-std 0', '--cv-folds recordings', 'default, loglik',
              'default + tied, spherical', '--preset paper', '--components 1',
              '--components 1 --wrench-bias-std 0', 'SGB', 'default + hmm']
-    print(f'CSR on held-out runs, median / worst over {n} pairs (%)')
+    print(f'CSR on held-out runs, median / worst over {len(pairs)} pairs (%)')
     print(f'{"train":<36} {"demos":>5}  {"task A":>15}  {"task B":>15}')
     for name in order:
         for demos in (1, 3):
@@ -229,9 +231,9 @@ def main() -> int:
           + '; '.join(
               f'task {task}: median {np.median(d):+.2f}, worst {d.min():+.2f}'
               for task in ('A', 'B')
-              for d in [np.array([by_run[('default', 3, task, p)]
-                                  - by_run[('default', 1, task, p)]
-                                  for p in range(1, n + 1)]) * 100]))
+              for d in [np.array([by_run[('default', 3, task, pair)]
+                                  - by_run[('default', 1, task, pair)]
+                                  for pair in pairs]) * 100]))
     print()
     print('cv_csr, and the expected CSR on a repeat (next_run_csr: leave one bag out; with '
           'one bag the training run re-scored with simulated offsets), of train minus the '

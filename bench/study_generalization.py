@@ -11,6 +11,8 @@ B run, none of them a training run of any pair. Methods, all on the same feature
 * ``--wrench-bias-std 0``: the same without the widening;
 * ``--cv-folds recordings``: the default with the folds of leaving one recording out only
   (with one demonstration the same as the default);
+* ``--reg-covar auto``: the default with a covariance floor chosen per CF as well
+  (``selection.FLOOR_CANDIDATES``; the default before it was measured to do worse);
 * ``default, loglik``: the same, choosing by held-out log-likelihood (``--cv-score loglik``);
 * ``default + tied, spherical``: the default with the tied and spherical covariance types
   among the candidates;
@@ -115,6 +117,7 @@ def main() -> int:
         train_model,
     )
     from cf_recognition.core.baselines import SGB
+    from cf_recognition.core.selection import FLOOR_CANDIDATES
     from cf_recognition.io.dataset import load_dataset
 
     n = args.pairs
@@ -134,6 +137,7 @@ def main() -> int:
         'default': {},
         '--wrench-bias-std 0': {'wrench_bias_std': None},
         '--cv-folds recordings': {'cv_scheme': 'recordings'},
+        '--reg-covar auto': {'reg_covar_candidates': FLOOR_CANDIDATES},
         'default, loglik': {'cv_criterion': 'loglik'},
         'default + tied, spherical': {'covariance_candidates': ('full', 'tied', 'diag',
                                                                 'spherical')},
@@ -214,7 +218,8 @@ def main() -> int:
                 by_run[('SGB', demos, task, pair)] = value
         print(f'  pair {pairs.index(pair) + 1}/{len(pairs)} done', file=sys.stderr, flush=True)
 
-    order = ['default', '--wrench-bias-std 0', '--cv-folds recordings', 'default, loglik',
+    order = ['default', '--wrench-bias-std 0', '--cv-folds recordings', '--reg-covar auto',
+             'default, loglik',
              'default + tied, spherical', '--preset paper', '--components 1',
              '--components 1 --wrench-bias-std 0', 'SGB', 'default + hmm']
     print(f'CSR on held-out runs, median / worst over {len(pairs)} pairs (%)')

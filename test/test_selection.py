@@ -28,7 +28,12 @@ from cf_recognition.core.model_io import (
     save_model,
     write_arrays,
 )
-from cf_recognition.core.selection import component_parameters, make_folds, supported_components
+from cf_recognition.core.selection import (
+    FLOOR_CANDIDATES,
+    component_parameters,
+    make_folds,
+    supported_components,
+)
 from cf_recognition.errors import TrainingError
 
 # ------------------------------------------------------------------ the prior's maths
@@ -308,3 +313,27 @@ def test_cv_folds_option(tmp_path, capsys, bag):
     status, out, err = _cli(capsys, 'train', bag, '--out', tmp_path / 'x.npz', '--selection',
                             'bic', '--cv-folds', 'parts')
     assert status == 2 and '--cv-folds are for --selection cv' in err
+
+
+def test_the_floor_is_chosen_only_with_reg_covar_auto(tmp_path, capsys, bag):
+    status, out, err = _cli(capsys, 'train', bag, '--out', tmp_path / 'd.npz', '--json')
+    assert status == 0, err
+    tried = {row[0]['reg_covar'] for rows in
+             load_model(tmp_path / 'd.npz').classifier.cv_report_['scores'].values()
+             for row in rows}
+    assert tried == {1e-6}                       # the default: no floor beyond the base
+    status, out, err = _cli(capsys, 'train', bag, '--out', tmp_path / 'a.npz', '--json',
+                            '--reg-covar', 'auto')
+    assert status == 0, err
+    report = load_model(tmp_path / 'a.npz').classifier.cv_report_
+    tried = {row[0]['reg_covar'] for rows in report['scores'].values() for row in rows}
+    assert tried == set(FLOOR_CANDIDATES)
+    assert {s['reg_covar'] for s in json.loads(out)['selected'].values()} <= tried
+    for extra in (['--components', '2'], ['--selection', 'bic'],
+                  ['--structure', 'per_signal']):
+        status, out, err = _cli(capsys, 'train', bag, '--out', tmp_path / 'x.npz',
+                                '--reg-covar', 'auto', *extra)
+        assert status == 2 and '--reg-covar auto is chosen by the cross-validation' in err
+    with pytest.raises(SystemExit) as stop:
+        cli.main(['train', str(bag), '--out', str(tmp_path / 'x.npz'), '--reg-covar', 'lots'])
+    assert stop.value.code == 2 and "got 'lots' (or 'auto')" in capsys.readouterr().err

@@ -31,7 +31,7 @@ from cf_recognition.cli.argtypes import nonnegative_float, nonnegative_int
 from cf_recognition.cli.inputs import overlap_warnings, print_warnings
 from cf_recognition.core.mixture.gaussian import COVARIANCE_TYPES
 from cf_recognition.core.pairing import DEFAULT_MAX_POSE_AGE_S, PAIR_EXACT, PAIRING_MODES
-from cf_recognition.core.selection import DEFAULT_FOLD_SCHEME, FOLD_SCHEMES
+from cf_recognition.core.selection import DEFAULT_FOLD_SCHEME, FLOOR_CANDIDATES, FOLD_SCHEMES
 from cf_recognition.errors import CFRecognitionError, DatasetError, TrainingError
 from cf_recognition.io.outputs import check_output_path
 from cf_recognition.names import OTHER
@@ -84,6 +84,16 @@ def wrench_bias_std(value: str) -> tuple[float, ...]:
     if len(values) == 2:
         values = [values[0]] * 3 + [values[1]] * 3
     return tuple(values)
+
+
+def _reg_covar(value: str):
+    """--reg-covar: a non-negative finite float, or 'auto' (the cross-validation's floors)."""
+    if value.strip().lower() == 'auto':
+        return 'auto'
+    try:
+        return nonnegative_float(value)
+    except argparse.ArgumentTypeError as err:
+        raise argparse.ArgumentTypeError(f"{err} (or 'auto')") from err
 
 
 def _rejection_quantile(value: str):
@@ -217,11 +227,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "component's covariance is widened by it, as one demonstration "
                              f'cannot show it (default {default_bias}, the simulated '
                              "joint-torque FRI's, measured by cf-recognition fri-error)")
-    parser.add_argument('--reg-covar', type=nonnegative_float, default=None, metavar='V',
+    parser.add_argument('--reg-covar', type=_reg_covar, default=None, metavar='V|auto',
                         help='variance added to every covariance diagonal, in standardised '
-                             "units (default: with 'cv' chosen per CF among "
-                             '1e-6, 1e-3, 1e-2, 0.1; otherwise 1e-6); given with cv, the only '
-                             'floor tried')
+                             "units (default 1e-6); 'auto' (with --selection cv): chosen per "
+                             'CF among 1e-6, 1e-3, 1e-2, 0.1, which predicted the next run '
+                             'worse than the default on development runs')
     parser.add_argument('--rejection-quantile', type=_rejection_quantile,
                         default=DEFAULT_REJECTION_QUANTILE, metavar='Q|none',
                         help='per-CF log-likelihood quantile stored for --reject-unknown in '
@@ -315,8 +325,13 @@ def model_settings(args: argparse.Namespace) -> dict:
     bias = getattr(args, 'wrench_bias_std', None)
     settings = {'n_components': components,
                 'covariance_type': args.covariance or 'full',
-                'reg_covar': 1e-6 if args.reg_covar is None else args.reg_covar,
+                'reg_covar': 1e-6 if args.reg_covar in (None, 'auto') else args.reg_covar,
                 'wrench_bias_std': DEFAULT_WRENCH_BIAS_STD if bias is None else (bias or None)}
+    if args.reg_covar == 'auto' and (components != 'auto' or args.selection not in (None, 'cv')
+                                     or getattr(args, 'structure', 'joint') == 'per_signal'):
+        raise CFRecognitionError("--reg-covar auto is chosen by the cross-validation: it needs "
+                                 '--components auto, --selection cv and --structure joint; '
+                                 'give a number instead')
     if components == 'auto':
         # cross-validation chooses joint mixtures; per-signal ones keep BIC by default
         settings['selection'] = args.selection or (
@@ -326,7 +341,9 @@ def model_settings(args: argparse.Namespace) -> dict:
             settings['cv_scheme'] = getattr(args, 'cv_folds', None) or DEFAULT_FOLD_SCHEME
             if args.covariance:
                 settings['covariance_candidates'] = [args.covariance]
-            if args.reg_covar is not None:
+            if args.reg_covar == 'auto':
+                settings['reg_covar_candidates'] = list(FLOOR_CANDIDATES)
+            elif args.reg_covar is not None:
                 settings['reg_covar_candidates'] = [args.reg_covar]
         elif args.cv_score or getattr(args, 'cv_folds', None):
             raise CFRecognitionError(f'--cv-score/--cv-folds are for --selection cv, not '

@@ -16,8 +16,9 @@ has not seen, held out the way the next run differs from the training one:
 The folds are global (fold f holds out, for every CF, its part f), so each fold's held-out
 samples can be classified by the models of all CFs trained without them: the validation gives
 a CSR, not only a likelihood. Every CF's candidates (number of components, covariance type,
-regularisation: a covariance floor ``reg_covar`` and the strength of an inverse-Wishart prior
-towards the CF's own per-signal variances, :mod:`cf_recognition.core.covariance_prior`) are
+regularisation: the strength of an inverse-Wishart prior towards the CF's own per-signal
+variances, :mod:`cf_recognition.core.covariance_prior`, and on request a covariance floor
+``reg_covar`` among ``reg_covars``; by default only the base floor, see DEFAULT_REG_COVARS) are
 fitted on each fold's training part and scored on all its held-out samples. The choice is made
 per CF, by
 
@@ -42,8 +43,8 @@ import numpy as np
 from cf_recognition.errors import TrainingError
 
 __all__ = ['Candidate', 'FoldPlan', 'CVResult', 'CRITERIA', 'DEFAULT_COVARIANCE_TYPES',
-           'DEFAULT_REG_COVARS', 'DEFAULT_PRIOR_STRENGTHS', 'component_parameters',
-           'supported_components', 'make_folds', 'cross_validate']
+           'DEFAULT_REG_COVARS', 'FLOOR_CANDIDATES', 'DEFAULT_PRIOR_STRENGTHS',
+           'component_parameters', 'supported_components', 'make_folds', 'cross_validate']
 
 CRITERIA = ('csr', 'loglik')
 #: covariance types tried per CF by default. GaussianMixture also has 'tied' (the components
@@ -54,8 +55,15 @@ DEFAULT_COVARIANCE_TYPES = ('full', 'diag')
 ALL_COVARIANCE_TYPES = ('full', 'tied', 'diag', 'spherical')
 #: the types the inverse-Wishart prior applies to (core/covariance_prior.py)
 PRIOR_TYPES = ('full', 'diag')
-#: covariance floors tried (standardised units: 1 = the feature's spread over all training data)
-DEFAULT_REG_COVARS = (1e-6, 1e-3, 1e-2, 1e-1)
+#: covariance floors the selection can try (standardised units: 1 = the feature's spread over
+#: all training data; ``train --reg-covar auto``)
+FLOOR_CANDIDATES = (1e-6, 1e-3, 1e-2, 1e-1)
+#: the floors tried by default: none beyond the base 1e-6. A floor chosen per CF gives one CF
+#: a broad model beside tight ones, and that CF then takes its neighbours' tails on the next
+#: run; on development runs choosing among FLOOR_CANDIDATES did worse than no floor in 15 of
+#: 16 median and worst figures (README, "How well it works"). The inverse-Wishart prior,
+#: whose strength is chosen, is the regularisation that stays.
+DEFAULT_REG_COVARS = (1e-6,)
 #: inverse-Wishart prior strengths tried, in pseudo-samples per sample of a component
 #: (n_0 = strength * n_cf / n_components; 0 = maximum likelihood)
 DEFAULT_PRIOR_STRENGTHS = (0.0, 0.1, 0.3, 1.0)

@@ -13,6 +13,8 @@ B run, none of them a training run of any pair. Methods, all on the same feature
   (with one demonstration the same as the default);
 * ``--reg-covar auto``: the default with a covariance floor chosen per CF as well
   (``selection.FLOOR_CANDIDATES``; the default before it was measured to do worse);
+* ``10 samples per parameter``: the default with the cap on components of the usual rule of
+  thumb (``CFClassifier(samples_per_parameter=10)``; the default before 20);
 * ``default, loglik``: the same, choosing by held-out log-likelihood (``--cv-score loglik``);
 * ``default + tied, spherical``: the default with the tied and spherical covariance types
   among the candidates;
@@ -138,6 +140,7 @@ def main() -> int:
         '--wrench-bias-std 0': {'wrench_bias_std': None},
         '--cv-folds recordings': {'cv_scheme': 'recordings'},
         '--reg-covar auto': {'reg_covar_candidates': FLOOR_CANDIDATES},
+        '10 samples per parameter': {'samples_per_parameter': 10.0},
         'default, loglik': {'cv_criterion': 'loglik'},
         'default + tied, spherical': {'covariance_candidates': ('full', 'tied', 'diag',
                                                                 'spherical')},
@@ -219,6 +222,7 @@ def main() -> int:
         print(f'  pair {pairs.index(pair) + 1}/{len(pairs)} done', file=sys.stderr, flush=True)
 
     order = ['default', '--wrench-bias-std 0', '--cv-folds recordings', '--reg-covar auto',
+             '10 samples per parameter',
              'default, loglik',
              'default + tied, spherical', '--preset paper', '--components 1',
              '--components 1 --wrench-bias-std 0', 'SGB', 'default + hmm']

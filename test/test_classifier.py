@@ -176,8 +176,9 @@ def test_auto_bic_recovers_true_component_counts(seed):
     counts = {'a': 1, 'b': 2, 'c': 4}
     X = np.vstack([_true_mixture_samples(k, 1200, seed * 10 + k) for k in counts.values()])
     y = np.repeat(list(counts), 1200)
+    # independent samples: the usual 10 per parameter (the default's 20 is for time series)
     clf = CFClassifier(n_components='auto', n_components_range=(1, 6), selection='bic',
-                       random_state=seed, n_init=2).fit(X, y)
+                       random_state=seed, n_init=2, samples_per_parameter=10).fit(X, y)
     assert clf.n_components_ == counts
     assert [r['n_components'] for r in clf.fit_report_] == [1, 2, 4]
     assert [m.n_components for m in clf.mixtures_] == [1, 2, 4]

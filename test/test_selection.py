@@ -142,11 +142,17 @@ def test_folds_parts_hold_out_the_same_part_of_every_recording_and_both_adds_the
 
 def test_component_support():
     assert component_parameters(12, 'full') == 91 and component_parameters(12, 'diag') == 25
-    assert supported_components(1000, 12, 'tied') == 1      # the shared 78 count once
-    assert supported_components(1300, 12, 'tied') == 4      # 10 x (4 x 13 + 78) = 1300
-    assert supported_components(342, 12, 'full') == 1       # never below one
-    assert supported_components(1711, 12, 'diag') == 6
-    assert supported_components(2000, 12, 'full') == 2
+    ten = {'samples_per_parameter': 10.0}
+    assert supported_components(1000, 12, 'tied', **ten) == 1      # the shared 78 count once
+    assert supported_components(1300, 12, 'tied', **ten) == 4      # 10 x (4 x 13 + 78) = 1300
+    assert supported_components(342, 12, 'full', **ten) == 1       # never below one
+    assert supported_components(1711, 12, 'diag', **ten) == 6
+    assert supported_components(2000, 12, 'full', **ten) == 2
+    # the default asks 20 per parameter (samples at 100 Hz are not independent)
+    assert supported_components(2600, 12, 'tied') == 4
+    assert supported_components(2599, 12, 'tied') == 3
+    assert supported_components(2000, 12, 'full') == 1
+    assert supported_components(3640, 12, 'full') == 2
 
 
 # ------------------------------------------------------------------ the classifier
@@ -215,7 +221,7 @@ def test_cv_fallback_and_guards():
     with pytest.raises(TrainingError, match="selection 'cv' chooses joint mixtures"):
         CFClassifier(n_components='auto', structure='per_signal').fit(X, y)
     fixed = CFClassifier(n_components=3).fit(X, y)
-    assert 'fewer than 10 samples per parameter' in fixed.support_warnings_[0]
+    assert 'fewer than 20 samples per parameter' in fixed.support_warnings_[0]
 
 
 def test_model_file_keeps_per_cf_types_and_old_files_load(tmp_path: Path):
@@ -285,7 +291,7 @@ def test_preset_paper_is_the_papers_model_and_refuses_selection_options(tmp_path
     assert result['cv_csr'] is None and result['preset'] == 'paper'
     assert all(s == {'n_components': 3, 'covariance_type': 'full', 'reg_covar': 1e-6,
                      'prior_strength': 0.0} for s in result['selected'].values())
-    assert 'fewer than 10 samples per parameter' in result['warnings'][0]
+    assert 'fewer than 20 samples per parameter' in result['warnings'][0]
     for extra in (['--components', '2'], ['--selection', 'bic'], ['--reg-covar', '0.1'],
                   ['--covariance', 'diag'], ['--cv-score', 'loglik']):
         status, out, err = _cli(capsys, 'train', bag, '--out', tmp_path / 'x.npz',

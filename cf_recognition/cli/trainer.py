@@ -31,7 +31,12 @@ from cf_recognition.cli.argtypes import nonnegative_float, nonnegative_int
 from cf_recognition.cli.inputs import overlap_warnings, print_warnings
 from cf_recognition.core.mixture.gaussian import COVARIANCE_TYPES
 from cf_recognition.core.pairing import DEFAULT_MAX_POSE_AGE_S, PAIR_EXACT, PAIRING_MODES
-from cf_recognition.core.selection import DEFAULT_FOLD_SCHEME, FLOOR_CANDIDATES, FOLD_SCHEMES
+from cf_recognition.core.selection import (
+    DEFAULT_FOLD_SCHEME,
+    FLOOR_CANDIDATES,
+    FOLD_SCHEMES,
+    SAMPLES_PER_PARAMETER,
+)
 from cf_recognition.errors import CFRecognitionError, DatasetError, TrainingError
 from cf_recognition.io.outputs import check_output_path
 from cf_recognition.names import OTHER
@@ -532,7 +537,7 @@ def format_cv_report(cv: dict, fit_report: list[dict]) -> str:
                      f'{cv["scheme"].get(cf, "")}')
     caps = cv.get('caps') or {}
     if caps:
-        spp = cv.get('samples_per_parameter', 10)
+        spp = cv.get('samples_per_parameter', SAMPLES_PER_PARAMETER)
         lines.append(f'components capped by the samples ({spp:g} per parameter): ' + '; '.join(
             f'{cf} ' + ' '.join(f'{t}<={k}' for t, k in c.items()) for cf, c in caps.items()))
     if cv['notes']:

@@ -97,8 +97,9 @@ class CFClassifier(ParamsMixin):
         scores on the folds of the two together; ``selection.make_folds``),
         covariance_candidates, reg_covar_candidates, prior_strength_candidates : the 'cv'
         selection's settings.
-    samples_per_parameter : float, default 10. 'auto' tries no more components than give
-        every component this many samples per free parameter (at least one); a fixed
+    samples_per_parameter : float, default 20 (``selection.SAMPLES_PER_PARAMETER``). 'auto'
+        tries no more components than give every component this many samples per free
+        parameter (at least one); a fixed
         ``n_components`` beyond it is noted in ``support_warnings_`` (the trainer prints it).
     rejection_quantile : float in (0, 0.5) or None (off)
         Per CF threshold = this quantile of log p(x | CF) over the CF's own training samples.

@@ -29,7 +29,7 @@ per CF, by
 
 first over the structure (components x covariance type, base regularisation), then over the
 floor and then the prior strength of the chosen structure. Candidates are capped by the
-samples: a mixture needs ``samples_per_parameter`` (10) samples per free parameter, and at
+samples: a mixture needs ``samples_per_parameter`` (20) samples per free parameter, and at
 least one component is always a candidate.
 """
 from __future__ import annotations
@@ -67,8 +67,12 @@ DEFAULT_REG_COVARS = (1e-6,)
 #: inverse-Wishart prior strengths tried, in pseudo-samples per sample of a component
 #: (n_0 = strength * n_cf / n_components; 0 = maximum likelihood)
 DEFAULT_PRIOR_STRENGTHS = (0.0, 0.1, 0.3, 1.0)
-#: samples per free parameter of a component below which more components are not candidates
-SAMPLES_PER_PARAMETER = 10.0
+#: samples per free parameter of a component below which more components are not candidates.
+#: Samples at 100 Hz are not independent (the sensor filter and the slow motion make
+#: neighbours near copies), so a count overstates what they support; 20, not the usual 10:
+#: on development runs (seeds 101-128, 801-828) it raised the one-demonstration worst CSR
+#: by 0.1-0.8 points and left the medians within 0.07 (README, "How well it works")
+SAMPLES_PER_PARAMETER = 20.0
 
 
 @dataclass(frozen=True)

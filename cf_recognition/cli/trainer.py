@@ -674,6 +674,7 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
           f'{" (replaced the previous file)" if replaced else ""}', file=out)
     print_warnings(overlaps, out)
     if as_json:
+        next_run = (cv or {}).get('next_run') or {}
         selected = (cv['selected'] if cv is not None else
                     {r['label']: {'n_components': r['n_components'],
                                   'covariance_type': clf.covariance_types_[r['label']],
@@ -685,9 +686,8 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
             'wrench_bias_std': None if clf.bias_std is None else list(clf.bias_std[:6]),
             'cv_csr': None if cv is None else cv['cv_csr'],
             'cv_csr_by_folds': None if cv is None else cv.get('cv_csr_by_folds') or None,
-            'next_run_csr': None if not (cv or {}).get('next_run') else cv['next_run']['csr'],
-            'next_run_method': (None if not (cv or {}).get('next_run')
-                                else cv['next_run']['method']),
+            'next_run_csr': next_run.get('csr'),
+            'next_run_method': next_run.get('method'),
             'cv_per_cf': None if cv is None else cv['cv_per_cf'],
             'folds': None if cv is None else cv['folds'],
             'cv_criterion': None if cv is None else cv['criterion'],

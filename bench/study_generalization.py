@@ -18,9 +18,11 @@ B run, none of them a training run of any pair. Methods, all on the same feature
 * ``default, loglik``: the same, choosing by held-out log-likelihood (``--cv-score loglik``);
 * ``default + tied, spherical``: the default with the tied and spherical covariance types
   among the candidates;
-* ``--preset paper``: three full-covariance components per CF, fixed, not widened;
-* ``--components 1``: one Gaussian per CF (single-Gaussian Bayes), widened as the default,
-  and without the widening;
+* ``--preset paper``: three full-covariance components per CF, fixed, not widened, no
+  load-ramp copies;
+* ``--components 1``: one Gaussian per CF, widened and with load-ramp copies as the default,
+  and without either (single-Gaussian Bayes, ``--components 1 --wrench-bias-std 0
+  --load-ramp 0``);
 * ``SGB``: stochastic gradient boosting (``core.baselines.SGB``, scikit-learn);
 * ``default + hmm``: the default model with the sticky-HMM filter (``--smoothing hmm``).
 
@@ -137,6 +139,7 @@ def main() -> int:
 
     methods = {
         'default': {},
+        '--load-ramp 0': {'load_ramp': 0.0},
         '--wrench-bias-std 0': {'wrench_bias_std': None},
         '--cv-folds recordings': {'cv_scheme': 'recordings'},
         '--reg-covar auto': {'reg_covar_candidates': FLOOR_CANDIDATES},
@@ -144,9 +147,10 @@ def main() -> int:
         'default, loglik': {'cv_criterion': 'loglik'},
         'default + tied, spherical': {'covariance_candidates': ('full', 'tied', 'diag',
                                                                 'spherical')},
-        '--preset paper': {'n_components': 3, 'wrench_bias_std': None},
+        '--preset paper': {'n_components': 3, 'wrench_bias_std': None, 'load_ramp': 0.0},
         '--components 1': {'n_components': 1},
-        '--components 1 --wrench-bias-std 0': {'n_components': 1, 'wrench_bias_std': None},
+        '--components 1 --wrench-bias-std 0 --load-ramp 0': {
+            'n_components': 1, 'wrench_bias_std': None, 'load_ramp': 0.0},
     }
     rows = collections.defaultdict(list)       # (method, demos, task) -> [csr]
     by_run = {}                                # (method, demos, task, pair) -> csr
@@ -221,20 +225,21 @@ def main() -> int:
                 by_run[('SGB', demos, task, pair)] = value
         print(f'  pair {pairs.index(pair) + 1}/{len(pairs)} done', file=sys.stderr, flush=True)
 
-    order = ['default', '--wrench-bias-std 0', '--cv-folds recordings', '--reg-covar auto',
+    order = ['default', '--load-ramp 0', '--wrench-bias-std 0', '--cv-folds recordings',
+             '--reg-covar auto',
              '10 samples per parameter',
              'default, loglik',
              'default + tied, spherical', '--preset paper', '--components 1',
-             '--components 1 --wrench-bias-std 0', 'SGB', 'default + hmm']
+             '--components 1 --wrench-bias-std 0 --load-ramp 0', 'SGB', 'default + hmm']
     print(f'CSR on held-out runs, median / worst over {len(pairs)} pairs (%)')
-    print(f'{"train":<36} {"demos":>5}  {"task A":>15}  {"task B":>15}')
+    print(f'{"train":<48} {"demos":>5}  {"task A":>15}  {"task B":>15}')
     for name in order:
         for demos in (1, 3):
             cells = []
             for task in ('A', 'B'):
                 v = np.array(rows[(name, demos, task)]) * 100
                 cells.append(f'{np.median(v):6.2f} / {v.min():6.2f}')
-            print(f'{name:<36} {demos:>5}  {cells[0]:>15}  {cells[1]:>15}')
+            print(f'{name:<48} {demos:>5}  {cells[0]:>15}  {cells[1]:>15}')
     print()
     print('3 demos minus 1 demo on the same test run (points), default: '
           + '; '.join(

@@ -56,6 +56,12 @@ DEFAULT_REJECTION_QUANTILE = 0.001
 #: For a real robot, the spread of the wrench it reports at rest in free space over several
 #: runs is the figure (docs/architecture.md, "Run-to-run wrench bias").
 DEFAULT_WRENCH_BIAS_STD = (0.87, 0.87, 0.87, 0.40, 0.40, 0.40)
+#: Share of load-ramp copies added to each contact CF's samples (CFClassifier ``load_ramp``):
+#: a contact that starts or ends in free space spends 8.4 % of its samples below 90 % of the
+#: load it holds, as measured on development runs A 101-108 and B 121-124 (programmed
+#: motion), and the copies' loads, s ~ U(0, 1) of the held one, stand for those samples
+#: (docs/architecture.md, "Load ramps").
+DEFAULT_LOAD_RAMP = 0.1
 
 
 def _components(value: str):
@@ -99,6 +105,14 @@ def _reg_covar(value: str):
         return nonnegative_float(value)
     except argparse.ArgumentTypeError as err:
         raise argparse.ArgumentTypeError(f"{err} (or 'auto')") from err
+
+
+def _share(value: str) -> float:
+    """--load-ramp: a float in [0, 1]."""
+    share = nonnegative_float(value)
+    if share > 1.0:
+        raise argparse.ArgumentTypeError(f'expected a share in [0, 1], got {value!r}')
+    return share
 
 
 def _rejection_quantile(value: str):
@@ -232,6 +246,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "component's covariance is widened by it, as one demonstration "
                              f'cannot show it (default {default_bias}, the simulated '
                              "joint-torque FRI's, measured by cf-recognition fri-error)")
+    parser.add_argument('--load-ramp', type=_share, default=None, metavar='SHARE',
+                        help='copies of each contact CF\'s samples at a lower load, as a share '
+                             'of its samples (0: none): every contact is made and broken '
+                             'through all loads up to the one it holds, which a demonstration '
+                             f'shows only where it enters from free space (default '
+                             f'{DEFAULT_LOAD_RAMP:g}, the share of such ramps in simulated runs)')
     parser.add_argument('--reg-covar', type=_reg_covar, default=None, metavar='V|auto',
                         help='variance added to every covariance diagonal, in standardised '
                              "units (default 1e-6); 'auto' (with --selection cv): chosen per "
@@ -310,7 +330,8 @@ PAPER_PRESET = {'n_components': 3, 'covariance_type': 'full', 'reg_covar': 1e-6}
 SELECTION_OPTIONS = {'components': '--components', 'selection': '--selection',
                      'cv_score': '--cv-score', 'cv_folds': '--cv-folds',
                      'covariance': '--covariance',
-                     'reg_covar': '--reg-covar', 'wrench_bias_std': '--wrench-bias-std'}
+                     'reg_covar': '--reg-covar', 'wrench_bias_std': '--wrench-bias-std',
+                     'load_ramp': '--load-ramp'}
 
 
 def model_settings(args: argparse.Namespace) -> dict:
@@ -325,13 +346,15 @@ def model_settings(args: argparse.Namespace) -> dict:
             raise CFRecognitionError(
                 f'--preset paper fixes the model (3 full components per CF); it cannot be '
                 f'combined with {", ".join(given)}: drop them, or drop --preset')
-        return {**PAPER_PRESET, 'wrench_bias_std': None}
+        return {**PAPER_PRESET, 'wrench_bias_std': None, 'load_ramp': 0.0}
     components = 'auto' if args.components is None else args.components
     bias = getattr(args, 'wrench_bias_std', None)
     settings = {'n_components': components,
                 'covariance_type': args.covariance or 'full',
                 'reg_covar': 1e-6 if args.reg_covar in (None, 'auto') else args.reg_covar,
-                'wrench_bias_std': DEFAULT_WRENCH_BIAS_STD if bias is None else (bias or None)}
+                'wrench_bias_std': DEFAULT_WRENCH_BIAS_STD if bias is None else (bias or None),
+                'load_ramp': (DEFAULT_LOAD_RAMP if getattr(args, 'load_ramp', None) is None
+                              else args.load_ramp)}
     if args.reg_covar == 'auto' and (components != 'auto' or args.selection not in (None, 'cv')
                                      or getattr(args, 'structure', 'joint') == 'per_signal'):
         raise CFRecognitionError("--reg-covar auto is chosen by the cross-validation: it needs "
@@ -367,7 +390,7 @@ def train_model(dataset, n_components='auto', structure: str = 'joint',
                 metadata: dict | None = None, pose_frame: str = 'auto',
                 cv_guard_s: float = 0.1,
                 wrench_bias_std: Sequence[float] | None = DEFAULT_WRENCH_BIAS_STD,
-                **selection):
+                load_ramp: float = DEFAULT_LOAD_RAMP, **selection):
     """Fit a CFModel on a Dataset (features from an extractor fitted to its orientations).
 
     ``pose_frame``: 'fixture' (the dataset's per-sample fixture poses must be there), 'base',
@@ -379,6 +402,8 @@ def train_model(dataset, n_components='auto', structure: str = 'joint',
     further CFClassifier keywords (selection, cv_criterion, covariance_candidates, ...).
     ``wrench_bias_std`` (6,): the run-to-run wrench offset's standard deviation (force N,
     torque N m) that widens every component (CFClassifier ``bias_std``; None: none).
+    ``load_ramp``: the share of load-ramp copies per contact CF (CFClassifier ``load_ramp``;
+    0: none).
     Returns (model, timing) where timing holds ``features_s`` and ``fit_s``. Raises
     TrainingError (too few samples for the components, a single CF, ...).
     """
@@ -395,7 +420,8 @@ def train_model(dataset, n_components='auto', structure: str = 'joint',
                               reg_covar=reg_covar, random_state=random_state,
                               rejection_quantile=rejection_quantile,
                               cv_guard=int(round(cv_guard_s * rate)),
-                              bias_std=bias_vector(wrench_bias_std, X.shape[1]), **selection)
+                              bias_std=bias_vector(wrench_bias_std, X.shape[1]),
+                              load_ramp=load_ramp, **selection)
     try:
         classifier.fit(X, dataset.labels, groups=dataset.source)
     except TrainingError as err:
@@ -664,6 +690,11 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
     else:
         print('no run-to-run wrench offset modelled (--wrench-bias-std 0 or --preset paper)',
               file=out)
+    if clf.load_ramp:
+        print(f'contact CFs fitted with {clf.load_ramp:g} times their samples as load-ramp '
+              'copies (--load-ramp; 0: none)', file=out)
+    else:
+        print('no load-ramp copies (--load-ramp 0 or --preset paper)', file=out)
     frame = model.extractor.pose_frame
     if frame == 'fixture':
         where = model.extractor.training_fixture
@@ -684,6 +715,7 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
             'model': str(model_path), 'model_id': model.model_id,
             'preset': settings['preset'], 'n_samples': len(dataset),
             'wrench_bias_std': None if clf.bias_std is None else list(clf.bias_std[:6]),
+            'load_ramp': float(clf.load_ramp),
             'cv_csr': None if cv is None else cv['cv_csr'],
             'cv_csr_by_folds': None if cv is None else cv.get('cv_csr_by_folds') or None,
             'next_run_csr': next_run.get('csr'),

@@ -115,6 +115,14 @@ class CFClassifier(ParamsMixin):
         density convolved with it. K counts the recordings (``fit``'s ``groups``) holding
         the CF; the cross-validation widens each fold's fit by its own K, so the selection
         chooses among widened models.
+    load_ramp : float in [0, 1], default 0 (off)
+        Every contact is made and broken through all loads from none to the one it holds,
+        and a demonstration shows that ramp only where it enters the CF from free space. Each
+        CF but free space (the CF of the weakest mean force) is fitted on its samples plus
+        ``load_ramp`` times as many copies of randomly picked ones (seeded) whose wrench
+        (the first six features, ``FEATURE_NAMES``) is moved toward free space's mean wrench
+        by a factor s ~ U(0, 1), the pose kept: ``w0 + s (w - w0)``. The cross-validation
+        adds them to each fold's training part only (docs/architecture.md, "Load ramps").
 
     Attributes (after fit)
     ----------------------
@@ -140,7 +148,8 @@ class CFClassifier(ParamsMixin):
                  reg_covar_candidates: Sequence[float] = DEFAULT_REG_COVARS,
                  prior_strength_candidates: Sequence[float] = DEFAULT_PRIOR_STRENGTHS,
                  samples_per_parameter: float = SAMPLES_PER_PARAMETER,
-                 bias_std: Sequence[float] | None = None, cv_scheme: str = DEFAULT_FOLD_SCHEME):
+                 bias_std: Sequence[float] | None = None, cv_scheme: str = DEFAULT_FOLD_SCHEME,
+                 load_ramp: float = 0.0):
         self.n_components = n_components
         self.structure = structure
         self.covariance_type = covariance_type
@@ -165,6 +174,7 @@ class CFClassifier(ParamsMixin):
         self.samples_per_parameter = samples_per_parameter
         self.bias_std = bias_std
         self.cv_scheme = cv_scheme
+        self.load_ramp = load_ramp
 
     _estimator_type = 'classifier'
 
@@ -233,6 +243,9 @@ class CFClassifier(ParamsMixin):
             if std.ndim != 1 or not np.all(np.isfinite(std)) or np.any(std < 0.0):
                 raise TrainingError('bias_std must be None or a list of finite non-negative '
                                     f'numbers (one per feature), got {self.bias_std!r}')
+        if not (isinstance(self.load_ramp, (int, float, np.floating))
+                and 0.0 <= float(self.load_ramp) <= 1.0):
+            raise TrainingError(f'load_ramp must be a number in [0, 1], got {self.load_ramp!r}')
         if not self.samples_per_parameter > 0.0:
             raise TrainingError('samples_per_parameter must be > 0, '
                                 f'got {self.samples_per_parameter!r}')
@@ -300,6 +313,7 @@ class CFClassifier(ParamsMixin):
                             else (np.asarray(self.bias_std, dtype=np.float64) / scale) ** 2)
         varies = X.std(axis=0) > 0.0  # a feature constant over all training data: no information
         Z = (X - mean) / scale
+        self._ramp_setup(X, Z, masks, d)
         names = FEATURE_NAMES if d == len(FEATURE_NAMES) else [f'feature {j}' for j in range(d)]
         for cf, mask in zip(cf_labels, masks):
             stuck = np.flatnonzero(varies & (np.ptp(X[mask], axis=0) == 0.0))
@@ -336,8 +350,8 @@ class CFClassifier(ParamsMixin):
                 selected = self._cross_validate(Z, labels, cf_labels, groups, seeds)
             for i, (cf, mask) in enumerate(zip(cf_labels, masks)):
                 t0 = time.perf_counter()
-                Zc = Z[mask]
                 seed = seeds[i]
+                Zc = self._ramped(Z[mask], i, seed)
                 n_rec = 1 if groups is None else int(np.unique(groups[mask]).size)
                 if selected is not None:
                     try:
@@ -495,6 +509,34 @@ class CFClassifier(ParamsMixin):
             max_iter=self.max_iter, n_init=self.n_init, init_params=self.init_params,
             random_state=seed, param_tol=self.param_tol, **prior).fit(Z), n_recordings)
 
+    def _ramp_setup(self, X: np.ndarray, Z: np.ndarray, masks, d: int) -> None:
+        """The load ramp's reference: free space's index and mean wrench (standardised)."""
+        self._ramp_ref: tuple[int, np.ndarray] | None = None
+        if not self.load_ramp:
+            return
+        if d != len(FEATURE_NAMES):
+            raise TrainingError(f'load_ramp needs the {len(FEATURE_NAMES)} features of '
+                                f'FEATURE_NAMES (the wrench first), got {d}: set it to 0')
+        force = [float(np.mean(np.linalg.norm(X[m, :3], axis=1))) for m in masks]
+        free = int(np.argmin(force))
+        self._ramp_ref = (free, Z[masks[free], :6].mean(axis=0))
+
+    def _ramped(self, Zc: np.ndarray, cf_index: int, seed: int) -> np.ndarray:
+        """Zc (one CF's standardised samples) with its load-ramp copies appended (``load_ramp``);
+        Zc itself for free space or with the ramp off. Deterministic in (seed, len(Zc))."""
+        ref = getattr(self, '_ramp_ref', None)
+        if ref is None or cf_index == ref[0]:
+            return Zc
+        n = Zc.shape[0]
+        k = int(round(float(self.load_ramp) * n))
+        if k == 0:
+            return Zc
+        rng = np.random.default_rng([int(seed), n, 2])
+        copies = Zc[rng.choice(n, size=k, replace=False)].copy()
+        w0 = ref[1]
+        copies[:, :6] = w0 + rng.uniform(0.0, 1.0, (k, 1)) * (copies[:, :6] - w0)
+        return np.concatenate([Zc, copies])
+
     def _widened(self, mix: GaussianMixture, n_recordings: int,
                  feature: int | None = None) -> GaussianMixture:
         """``mix`` (standardised units, fitted on ``n_recordings`` recordings) with the
@@ -515,7 +557,8 @@ class CFClassifier(ParamsMixin):
                           guard=int(self.cv_guard), min_block=2 * (Z.shape[1] + 1),
                           scheme=self.cv_scheme)
         def fit(Zc, cand, i, n_recordings):
-            return self._fit_candidate(Zc, cand, seeds[i], n_recordings)
+            return self._fit_candidate(self._ramped(Zc, i, seeds[i]), cand, seeds[i],
+                                       n_recordings)
 
         hi = self.n_components_range[1]
         result, caps = cross_validate(

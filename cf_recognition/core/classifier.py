@@ -123,6 +123,9 @@ class CFClassifier(ParamsMixin):
         (the first six features, ``FEATURE_NAMES``) is moved toward free space's mean wrench
         by a factor s ~ U(0, 1), the pose kept: ``w0 + s (w - w0)``. The cross-validation
         adds them to each fold's training part only (docs/architecture.md, "Load ramps").
+    free_space_covariance_candidates : list of str or None (default: as every CF)
+        The 'cv' selection's covariance types for free space (the CF of the weakest mean
+        force) instead of ``covariance_candidates`` (docs/architecture.md, "Free space").
 
     Attributes (after fit)
     ----------------------
@@ -149,7 +152,8 @@ class CFClassifier(ParamsMixin):
                  prior_strength_candidates: Sequence[float] = DEFAULT_PRIOR_STRENGTHS,
                  samples_per_parameter: float = SAMPLES_PER_PARAMETER,
                  bias_std: Sequence[float] | None = None, cv_scheme: str = DEFAULT_FOLD_SCHEME,
-                 load_ramp: float = 0.0):
+                 load_ramp: float = 0.0,
+                 free_space_covariance_candidates: Sequence[str] | None = None):
         self.n_components = n_components
         self.structure = structure
         self.covariance_type = covariance_type
@@ -175,6 +179,7 @@ class CFClassifier(ParamsMixin):
         self.bias_std = bias_std
         self.cv_scheme = cv_scheme
         self.load_ramp = load_ramp
+        self.free_space_covariance_candidates = free_space_covariance_candidates
 
     _estimator_type = 'classifier'
 
@@ -216,11 +221,14 @@ class CFClassifier(ParamsMixin):
                 if not (isinstance(self.cv_guard, (int, np.integer)) and self.cv_guard >= 0):
                     raise TrainingError(f'cv_guard must be an integer >= 0, '
                                         f'got {self.cv_guard!r}')
-                bad = [c for c in self.covariance_candidates if c not in COVARIANCE_TYPES]
-                if bad or not self.covariance_candidates:
-                    raise TrainingError('covariance_candidates must be a non-empty list of '
-                                        f'{COVARIANCE_TYPES}, got '
-                                        f'{list(self.covariance_candidates)}')
+                for name in ('covariance_candidates', 'free_space_covariance_candidates'):
+                    value = getattr(self, name)
+                    if value is None and name.startswith('free'):
+                        continue
+                    if isinstance(value, str) or not value or \
+                            any(c not in COVARIANCE_TYPES for c in value):
+                        raise TrainingError(f'{name} must be a non-empty list of '
+                                            f'{COVARIANCE_TYPES}, got {value!r}')
                 if not self.reg_covar_candidates or \
                         not all(r >= 0.0 for r in self.reg_covar_candidates):
                     raise TrainingError('reg_covar_candidates must be non-negative floats, '
@@ -347,7 +355,11 @@ class CFClassifier(ParamsMixin):
             warnings.simplefilter('ignore', ConvergenceWarning)
             selected = None
             if self.n_components == 'auto' and self.selection == 'cv':
-                selected = self._cross_validate(Z, labels, cf_labels, groups, seeds)
+                free_types = None
+                if self.free_space_covariance_candidates is not None:
+                    free = cf_labels[self._free_space_index(X, masks)]
+                    free_types = {free: tuple(self.free_space_covariance_candidates)}
+                selected = self._cross_validate(Z, labels, cf_labels, groups, seeds, free_types)
             for i, (cf, mask) in enumerate(zip(cf_labels, masks)):
                 t0 = time.perf_counter()
                 seed = seeds[i]
@@ -517,9 +529,13 @@ class CFClassifier(ParamsMixin):
         if d != len(FEATURE_NAMES):
             raise TrainingError(f'load_ramp needs the {len(FEATURE_NAMES)} features of '
                                 f'FEATURE_NAMES (the wrench first), got {d}: set it to 0')
-        force = [float(np.mean(np.linalg.norm(X[m, :3], axis=1))) for m in masks]
-        free = int(np.argmin(force))
+        free = self._free_space_index(X, masks)
         self._ramp_ref = (free, Z[masks[free], :6].mean(axis=0))
+
+    @staticmethod
+    def _free_space_index(X: np.ndarray, masks) -> int:
+        """The CF taken for free space: the weakest mean force (the first three features)."""
+        return int(np.argmin([float(np.mean(np.linalg.norm(X[m, :3], axis=1))) for m in masks]))
 
     def _ramped(self, Zc: np.ndarray, cf_index: int, seed: int) -> np.ndarray:
         """Zc (one CF's standardised samples) with its load-ramp copies appended (``load_ramp``);
@@ -551,7 +567,7 @@ class CFClassifier(ParamsMixin):
             wide.selection_scores_ = mix.selection_scores_  # type: ignore[attr-defined]
         return wide
 
-    def _cross_validate(self, Z, labels, cf_labels, groups, seeds) -> dict:
+    def _cross_validate(self, Z, labels, cf_labels, groups, seeds, types_of=None) -> dict:
         """The 'cv' selection: CF -> chosen Candidate; stores ``cv_report_``."""
         plan = make_folds(labels, groups, n_blocks=int(self.cv_blocks),
                           guard=int(self.cv_guard), min_block=2 * (Z.shape[1] + 1),
@@ -568,10 +584,13 @@ class CFClassifier(ParamsMixin):
             prior_strengths=tuple(self.prior_strength_candidates),
             base_reg_covar=self.reg_covar, criterion=self.cv_criterion,
             samples_per_parameter=self.samples_per_parameter,
-            fallback=Candidate(1, 'full', self.reg_covar, 0.0))
+            fallback=Candidate(1, 'full', self.reg_covar, 0.0), covariance_types_of=types_of)
         report = result.as_dict()
         report['caps'] = caps
         report['samples_per_parameter'] = self.samples_per_parameter
+        if types_of:
+            (free, types), = types_of.items()
+            report['free_space'] = {'cf': free, 'covariance_types': list(types)}
         self.cv_report_ = report
         return result.selected
 

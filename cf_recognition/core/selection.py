@@ -463,8 +463,13 @@ def cross_validate(Z: np.ndarray, labels: np.ndarray, cf_labels: Sequence[str],
                    prior_strengths: Sequence[float] = DEFAULT_PRIOR_STRENGTHS,
                    base_reg_covar: float = 1e-6, criterion: str = 'csr',
                    samples_per_parameter: float = SAMPLES_PER_PARAMETER,
-                   fallback: Candidate | None = None) -> tuple[CVResult, dict]:
+                   fallback: Candidate | None = None,
+                   covariance_types_of: dict[str, Sequence[str]] | None = None
+                   ) -> tuple[CVResult, dict]:
     """Choose every CF's model by the held-out folds of ``plan``.
+
+    ``covariance_types_of``: CF -> the covariance types tried for it instead of
+    ``covariance_types`` (the others keep those).
 
     Z : (n, d) standardised features, labels : (n,) str, cf_labels : the CFs (column order),
     log_priors : (n_cf,), fit : fits one candidate on one CF's samples.
@@ -485,14 +490,15 @@ def cross_validate(Z: np.ndarray, labels: np.ndarray, cf_labels: Sequence[str],
             structure[cf] = [fallback]
             continue
         cands = []
-        for cov in covariance_types:
+        types = (covariance_types_of or {}).get(cf, covariance_types)
+        for cov in types:
             k_max = min(max_components, supported_components(n_cf, d, cov,
                                                              samples_per_parameter))
             if k_max < max_components:
                 caps.setdefault(cf, {})[cov] = k_max
             # one tied component is one full component, one spherical one a diag model with
             # equal variances: tied starts at two components when full is a candidate
-            first = 2 if (cov == 'tied' and 'full' in covariance_types) else 1
+            first = 2 if (cov == 'tied' and 'full' in types) else 1
             cands += [Candidate(k, cov, base_reg_covar, 0.0) for k in range(first, k_max + 1)]
         structure[cf] = cands
     tables = _Tables(plan.n_folds)

@@ -8,10 +8,10 @@ B run, none of them a training run of any pair. Methods, all on the same feature
 * ``default``: what ``cf-recognition train`` does by default (per-CF selection by
   cross-validation across the demonstrations, held-out CSR, ``core.selection``; every
   component widened by the run-to-run wrench offset, ``--wrench-bias-std``; each contact CF
-  fitted with load-ramp copies, ``--load-ramp``; free space among diagonal mixtures only);
+  fitted with load-ramp copies, ``--load-ramp``);
 * ``--load-ramp 0``: the same without the load-ramp copies;
-* ``free space full too``: the default with full covariances among free space's candidates
-  (``train_model(free_space_covariance=None)``);
+* ``free space diagonal only``: the default with free space chosen among diagonal mixtures
+  only (``train_model(free_space_covariance=['diag'])``; measured, not the default);
 * ``--wrench-bias-std 0``: the same without the widening;
 * ``--cv-folds recordings``: the default with the folds of leaving one recording out only
   (with one demonstration the same as the default);
@@ -144,7 +144,7 @@ def main() -> int:
     methods = {
         'default': {},
         '--load-ramp 0': {'load_ramp': 0.0},
-        'free space full too': {'free_space_covariance': None},
+        'free space diagonal only': {'free_space_covariance': ['diag']},
         '--wrench-bias-std 0': {'wrench_bias_std': None},
         '--cv-folds recordings': {'cv_scheme': 'recordings'},
         '--reg-covar auto': {'reg_covar_candidates': FLOOR_CANDIDATES},
@@ -230,7 +230,7 @@ def main() -> int:
                 by_run[('SGB', demos, task, pair)] = value
         print(f'  pair {pairs.index(pair) + 1}/{len(pairs)} done', file=sys.stderr, flush=True)
 
-    order = ['default', '--load-ramp 0', 'free space full too', '--wrench-bias-std 0',
+    order = ['default', '--load-ramp 0', 'free space diagonal only', '--wrench-bias-std 0',
              '--cv-folds recordings', '--reg-covar auto',
              '10 samples per parameter',
              'default, loglik',

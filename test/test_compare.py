@@ -147,14 +147,13 @@ def test_reg_covar_is_the_same_variance_floor_for_every_density_method():
 
 def test_em_gmm_is_trains_default():
     from cf_recognition.cli.trainer import (
-        DEFAULT_FREE_SPACE_COVARIANCE,
         DEFAULT_LOAD_RAMP,
         DEFAULT_WRENCH_BIAS_STD,
     )
     em = method_factories()['EM-GMM']()
     assert em.n_components == 'auto' and em.selection == 'cv'
     assert em.load_ramp == DEFAULT_LOAD_RAMP
-    assert em.free_space_covariance_candidates == list(DEFAULT_FREE_SPACE_COVARIANCE)
+    assert em.free_space_covariance_candidates is None
     assert em.bias_std[:6] == list(DEFAULT_WRENCH_BIAS_STD)
     paper = method_factories()['EM-GMM (paper)']()
     assert paper.load_ramp == 0.0 and paper.bias_std is None and paper.n_components == 3

@@ -1,16 +1,14 @@
 """Free space's covariance types (``CFClassifier(free_space_covariance_candidates=...)``,
-``train``'s default diagonal only): the CF of the weakest mean force is chosen among them,
-every other CF among ``covariance_candidates``."""
+``train_model(free_space_covariance=...)``; off by default): the CF of the weakest mean force
+is chosen among them, every other CF among ``covariance_candidates``."""
 from __future__ import annotations
-
-import json
 
 import numpy as np
 import pytest
 from test_load_ramp import _recording
-from test_wrench_bias import _train, bag  # noqa: F401  (bag: the fixture _train uses)
+from test_wrench_bias import bag  # noqa: F401  (the fixture)
 
-from cf_recognition.cli.trainer import DEFAULT_FREE_SPACE_COVARIANCE
+from cf_recognition.cli.trainer import train_model
 from cf_recognition.core.classifier import CFClassifier
 from cf_recognition.errors import TrainingError
 
@@ -48,16 +46,12 @@ def test_bad_free_space_types_are_refused(value):
         CFClassifier(n_components='auto', free_space_covariance_candidates=value).fit(X, y)
 
 
-def test_train_tries_diagonal_free_space_unless_covariance_is_fixed(tmp_path, capsys,
-                                                                     bag):  # noqa: F811
-    status, out, err = _train(capsys, bag, tmp_path / 'd.npz')
-    assert status == 0, err
-    result = json.loads(out)
-    assert result['free_space_covariance'] == list(DEFAULT_FREE_SPACE_COVARIANCE) == ['diag']
-    assert result['selected']['fs']['covariance_type'] == 'diag'
-    assert 'free space (the CF of the weakest mean force): fs, covariance tried: diag' in err
-    status, out, err = _train(capsys, bag, tmp_path / 'f.npz', '--covariance', 'full')
-    assert status == 0, err
-    result = json.loads(out)
-    assert result['free_space_covariance'] is None
-    assert {s['covariance_type'] for s in result['selected'].values()} == {'full'}
+def test_train_model_passes_the_types_and_chooses_as_every_cf_by_default(bag):  # noqa: F811
+    from cf_recognition.io.dataset import load_dataset
+    data = load_dataset(bag)
+    default, _ = train_model(data, rejection_quantile=None)
+    assert default.classifier.free_space_covariance_candidates is None
+    assert 'free_space' not in default.classifier.cv_report_
+    diag, _ = train_model(data, rejection_quantile=None, free_space_covariance=('diag',))
+    assert diag.classifier.cv_report_['free_space'] == {'cf': 'fs', 'covariance_types': ['diag']}
+    assert diag.classifier.covariance_types_['fs'] == 'diag'

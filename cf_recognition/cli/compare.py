@@ -72,15 +72,14 @@ def method_factories(n_components: int | str = 'auto', reg_covar: float | None =
     per CF, components, covariance type and regularisation chosen by cross-validation across
     the training bags; every component widened by the run-to-run wrench offset,
     ``DEFAULT_WRENCH_BIAS_STD``; each contact CF fitted with load-ramp copies,
-    ``DEFAULT_LOAD_RAMP``; free space among ``DEFAULT_FREE_SPACE_COVARIANCE``), 'EM-GMM
-    (paper)' the paper's model (three full components per CF, fixed, not widened: ``train
-    --preset paper``), whose figures the paper's columns hold.
+    ``DEFAULT_LOAD_RAMP``), 'EM-GMM (paper)' the paper's model (three full components per
+    CF, fixed, not widened: ``train --preset paper``), whose figures the paper's columns
+    hold.
     ``reg_covar`` (standardised units) is the variance floor of every density-based method
     (EM-GMM, CFC, Gaussian Bayes; with 'auto' the only floor tried); None keeps each class's
     default (1e-6; 'auto' chooses among several).
     """
     from cf_recognition.cli.trainer import (
-        DEFAULT_FREE_SPACE_COVARIANCE,
         DEFAULT_LOAD_RAMP,
         DEFAULT_WRENCH_BIAS_STD,
         bias_vector,
@@ -90,8 +89,7 @@ def method_factories(n_components: int | str = 'auto', reg_covar: float | None =
     from cf_recognition.core.features import FEATURE_NAMES
     reg = {} if reg_covar is None else {'reg_covar': float(reg_covar)}
     em_reg = {**reg, 'bias_std': bias_vector(DEFAULT_WRENCH_BIAS_STD, len(FEATURE_NAMES)),
-              'load_ramp': DEFAULT_LOAD_RAMP,
-              'free_space_covariance_candidates': list(DEFAULT_FREE_SPACE_COVARIANCE)}
+              'load_ramp': DEFAULT_LOAD_RAMP}
     if n_components == 'auto' and reg_covar is not None:
         em_reg['reg_covar_candidates'] = [float(reg_covar)]
     return {

@@ -62,11 +62,6 @@ DEFAULT_WRENCH_BIAS_STD = (0.87, 0.87, 0.87, 0.40, 0.40, 0.40)
 #: motion), and the copies' loads, s ~ U(0, 1) of the held one, stand for those samples
 #: (docs/architecture.md, "Load ramps").
 DEFAULT_LOAD_RAMP = 0.1
-#: Covariance types the cross-validation tries for free space (the CF of the weakest mean
-#: force; CFClassifier ``free_space_covariance_candidates``): diagonal only, as a full one
-#: learns the correlation of the sensor's error with the pose along the demonstrated path and
-#: extrapolates it off that path (docs/architecture.md, "Free space").
-DEFAULT_FREE_SPACE_COVARIANCE = ('diag',)
 
 
 def _components(value: str):
@@ -374,7 +369,6 @@ def model_settings(args: argparse.Namespace) -> dict:
             settings['cv_scheme'] = getattr(args, 'cv_folds', None) or DEFAULT_FOLD_SCHEME
             if args.covariance:
                 settings['covariance_candidates'] = [args.covariance]
-                settings['free_space_covariance'] = None   # the one type for every CF
             if args.reg_covar == 'auto':
                 settings['reg_covar_candidates'] = list(FLOOR_CANDIDATES)
             elif args.reg_covar is not None:
@@ -397,7 +391,7 @@ def train_model(dataset, n_components='auto', structure: str = 'joint',
                 cv_guard_s: float = 0.1,
                 wrench_bias_std: Sequence[float] | None = DEFAULT_WRENCH_BIAS_STD,
                 load_ramp: float = DEFAULT_LOAD_RAMP,
-                free_space_covariance: Sequence[str] | None = DEFAULT_FREE_SPACE_COVARIANCE,
+                free_space_covariance: Sequence[str] | None = None,
                 **selection):
     """Fit a CFModel on a Dataset (features from an extractor fitted to its orientations).
 
@@ -412,7 +406,8 @@ def train_model(dataset, n_components='auto', structure: str = 'joint',
     torque N m) that widens every component (CFClassifier ``bias_std``; None: none).
     ``load_ramp``: the share of load-ramp copies per contact CF (CFClassifier ``load_ramp``;
     0: none). ``free_space_covariance``: the covariance types the 'cv' selection tries for
-    free space (CFClassifier ``free_space_covariance_candidates``; None: as every CF).
+    free space (CFClassifier ``free_space_covariance_candidates``; None, the default: as
+    every CF; docs/architecture.md, "Free space", says why).
     Returns (model, timing) where timing holds ``features_s`` and ``fit_s``. Raises
     TrainingError (too few samples for the components, a single CF, ...).
     """
@@ -574,11 +569,6 @@ def format_cv_report(cv: dict, fit_report: list[dict]) -> str:
                      f'{sel["n_components"]:>10d} {sel["covariance_type"]:>10} '
                      f'{sel["reg_covar"]:>9.0e} {sel["prior_strength"]:>6.2g}  '
                      f'{cv["scheme"].get(cf, "")}')
-    free = cv.get('free_space')
-    if free:
-        lines.append(f'free space (the CF of the weakest mean force): {free["cf"]}, covariance '
-                     f'tried: {", ".join(free["covariance_types"])} (--covariance sets one for '
-                     'every CF)')
     caps = cv.get('caps') or {}
     if caps:
         spp = cv.get('samples_per_parameter', SAMPLES_PER_PARAMETER)
@@ -734,7 +724,6 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
             'preset': settings['preset'], 'n_samples': len(dataset),
             'wrench_bias_std': None if clf.bias_std is None else list(clf.bias_std[:6]),
             'load_ramp': float(clf.load_ramp),
-            'free_space_covariance': clf.free_space_covariance_candidates,
             'cv_csr': None if cv is None else cv['cv_csr'],
             'cv_csr_by_folds': None if cv is None else cv.get('cv_csr_by_folds') or None,
             'next_run_csr': next_run.get('csr'),

@@ -88,8 +88,8 @@ def test_the_copies_are_on_the_segments_to_free_space_and_their_share_is_kept():
         original = Zc[np.flatnonzero(np.all(Zc[:, 6:] == row[6:], axis=1))[0]]
         s = (row[:6] - w0) / (original[:6] - w0)
         assert np.ptp(s) < 1e-9 and 0.0 <= s[0] <= 1.0
-    assert clf._ramped(Z[y == 'fs'], clf.labels_.index('fs'), 7) is not None
-    assert clf._ramped(Z[y == 'fs'], clf.labels_.index('fs'), 7).shape[0] == 400
+    free = Z[y == 'fs']
+    assert clf._ramped(free, clf.labels_.index('fs'), 7) is free      # free space: no copies
 
 
 def test_the_validation_holds_out_real_samples_only():

@@ -58,9 +58,8 @@ DEFAULT_REJECTION_QUANTILE = 0.001
 DEFAULT_WRENCH_BIAS_STD = (0.87, 0.87, 0.87, 0.40, 0.40, 0.40)
 #: Share of load-ramp copies added to each contact CF's samples (CFClassifier ``load_ramp``):
 #: a contact that starts or ends in free space spends 8.4 % of its samples below 90 % of the
-#: load it holds, as measured on development runs A 101-108 and B 121-124 (programmed
-#: motion), and the copies' loads, s ~ U(0, 1) of the held one, stand for those samples
-#: (docs/architecture.md, "Load ramps").
+#: load it holds in the simulated programmed runs, and the copies' loads, s ~ U(0, 1) of the
+#: held one, stand for those samples (docs/architecture.md, "Load ramps", has the count).
 DEFAULT_LOAD_RAMP = 0.1
 
 

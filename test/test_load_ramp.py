@@ -148,3 +148,33 @@ def test_train_adds_the_copies_by_default_and_says_so(tmp_path, capsys, bag):  #
 def test_bad_load_ramp_options_are_refused(tmp_path, capsys, bag, extra, message):  # noqa: F811
     status, _, err = _train(capsys, bag, tmp_path / 'x.npz', *extra)
     assert status == 2 and message in err and not (tmp_path / 'x.npz').exists()
+
+
+def test_the_measured_share_counts_the_ramps_of_contacts_next_to_free_space():
+    from cf_recognition.core.classifier import measured_load_ramp_share
+    ramp = np.linspace(0.0, 8.0, 10)           # 10 samples below 90 % of the held 10 N
+    force = np.concatenate([np.full(100, 0.5), ramp, np.full(90, 10.0),   # fs, then press
+                            np.full(50, 20.0),                            # push (from press)
+                            np.full(100, 0.5)])                           # fs
+    labels = ['fs'] * 100 + ['press'] * 100 + ['push'] * 50 + ['fs'] * 100
+    F = np.zeros((force.size, 3))
+    F[:, 2] = force
+    # 'push' ends in free space too (no ramp of its own); 'press' holds the 10 ramp samples
+    assert measured_load_ramp_share(F, labels) == pytest.approx(10 / 150)
+    # without the last free space 'push' has no free neighbour; 'press' is still counted
+    assert measured_load_ramp_share(F[:250], labels[:250]) == pytest.approx(10 / 100)
+    # a recording boundary is not a neighbour: 'press' opens the second recording
+    groups = np.array([0] * 100 + [1] * 150)
+    assert measured_load_ramp_share(F[:250], labels[:250], groups) is None
+    assert measured_load_ramp_share(F[:100], labels[:100]) is None      # free space only
+    with pytest.raises(TrainingError, match='must describe the same'):
+        measured_load_ramp_share(F[:10], labels)
+
+
+def test_train_prints_the_share_its_bags_show(tmp_path, capsys, bag):  # noqa: F811
+    status, out, err = _train(capsys, bag, tmp_path / 'd.npz')
+    assert status == 0, err
+    measured = json.loads(out)['load_ramp_measured']
+    assert measured is not None and 0.0 <= measured < 1.0
+    assert f'in these bags {100 * measured:.1f} % of the samples of contacts next to free ' \
+        'space lie below 90 % of their held load' in err

@@ -697,11 +697,16 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
     else:
         print('no run-to-run wrench offset modelled (--wrench-bias-std 0 or --preset paper)',
               file=out)
+    from cf_recognition.core.classifier import measured_load_ramp_share
+    ramps = measured_load_ramp_share(dataset.wrench[:, :3], dataset.labels, dataset.source)
+    seen = ('no contact in these bags starts or ends in free space' if ramps is None else
+            f'in these bags {100 * ramps:.1f} % of the samples of contacts next to free space '
+            'lie below 90 % of their held load')
     if clf.load_ramp:
         print(f'contact CFs fitted with {clf.load_ramp:g} times their samples as load-ramp '
-              'copies (--load-ramp; 0: none)', file=out)
+              f'copies (--load-ramp; 0: none); {seen}', file=out)
     else:
-        print('no load-ramp copies (--load-ramp 0 or --preset paper)', file=out)
+        print(f'no load-ramp copies (--load-ramp 0 or --preset paper); {seen}', file=out)
     frame = model.extractor.pose_frame
     if frame == 'fixture':
         where = model.extractor.training_fixture
@@ -723,6 +728,7 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
             'preset': settings['preset'], 'n_samples': len(dataset),
             'wrench_bias_std': None if clf.bias_std is None else list(clf.bias_std[:6]),
             'load_ramp': float(clf.load_ramp),
+            'load_ramp_measured': ramps,
             'cv_csr': None if cv is None else cv['cv_csr'],
             'cv_csr_by_folds': None if cv is None else cv.get('cv_csr_by_folds') or None,
             'next_run_csr': next_run.get('csr'),

@@ -63,6 +63,48 @@ SELECTIONS = ('cv', 'bic', 'holdout')
 CV_CRITERIA = ('csr', 'loglik')
 
 
+def _weakest_force(force: np.ndarray, masks) -> int:
+    """Index of the mask whose samples have the weakest mean force (norms (n,))."""
+    return int(np.argmin([float(np.mean(force[m])) for m in masks]))
+
+
+def measured_load_ramp_share(force, labels, groups=None, fraction: float = 0.9) -> float | None:
+    """The share of load-ramp samples in a recording: ``CFClassifier(load_ramp=...)``'s figure.
+
+    force : (n, 3) forces, labels : (n,) CF per sample, groups : (n,) recording per sample (None:
+    one), samples in time order per recording. Free space is the CF of the weakest mean force;
+    a visit is a run of one CF in one recording. Over the visits of the other CFs that start
+    or end in free space: the share of their samples whose force is below ``fraction`` of
+    their visit's median force (docs/architecture.md, "Load ramps"). None when no visit
+    starts or ends in free space.
+    """
+    norm = np.linalg.norm(np.asarray(force, dtype=np.float64).reshape(-1, 3), axis=1)
+    labels = np.asarray(labels).astype(str)
+    n = labels.shape[0]
+    groups = np.zeros(n, dtype=np.int64) if groups is None else np.asarray(groups)
+    if norm.shape[0] != n or groups.shape != (n,) or n == 0:
+        raise TrainingError(f'force ({norm.shape[0]} rows), labels ({n}) and groups '
+                            f'{groups.shape} must describe the same non-empty samples')
+    cfs = sorted(set(labels.tolist()))
+    free = cfs[_weakest_force(norm, [labels == cf for cf in cfs])]
+    new = np.ones(n, dtype=bool)
+    new[1:] = (labels[1:] != labels[:-1]) | (groups[1:] != groups[:-1])
+    starts = np.flatnonzero(new)
+    ends = np.append(starts[1:], n)
+
+    def free_at(v: int, s: int) -> bool:
+        return 0 <= v < starts.size and groups[starts[v]] == groups[s] and \
+            labels[starts[v]] == free
+
+    below = total = 0
+    for v, (s, e) in enumerate(zip(starts.tolist(), ends.tolist())):
+        if labels[s] != free and (free_at(v - 1, s) or free_at(v + 1, s)):
+            f = norm[s:e]
+            below += int(np.sum(f < fraction * np.median(f)))
+            total += int(e - s)
+    return below / total if total else None
+
+
 class CFClassifier(ParamsMixin):
     """One Gaussian mixture per contact formation, combined by Bayes' rule.
 
@@ -535,7 +577,7 @@ class CFClassifier(ParamsMixin):
     @staticmethod
     def _free_space_index(X: np.ndarray, masks) -> int:
         """The CF taken for free space: the weakest mean force (the first three features)."""
-        return int(np.argmin([float(np.mean(np.linalg.norm(X[m, :3], axis=1))) for m in masks]))
+        return _weakest_force(np.linalg.norm(X[:, :3], axis=1), masks)
 
     def _ramped(self, Zc: np.ndarray, cf_index: int, seed: int) -> np.ndarray:
         """Zc (one CF's standardised samples) with its load-ramp copies appended (``load_ramp``);

@@ -124,3 +124,27 @@ def test_bad_input_is_one_line_and_writes_nothing(tmp_path, capsys, bags):
         assert status == 2 and message in err, err
         assert len(err.strip().splitlines()) == 1
     assert not seg.exists()
+
+
+def test_the_change_points_find_a_light_contact_beside_a_force_overshoot():
+    """Without a model the boundaries come from change points of the log-compressed wrench: a
+    0.8 s force overshoot on entering a heavy contact (fy -29 N, then -9 N held) does not take
+    the boundary of a short free-space visit after a light contact (fz 10 N), as it does on
+    the raw wrench."""
+    from cf_recognition.cli.label import _contact_scale, _standardised
+    from cf_recognition.core.alignment import change_point_segmentation
+
+    def held(n, fy, fz):
+        x = np.zeros((n, 6))
+        x[:, 1], x[:, 2] = fy, fz
+        return x
+
+    w = np.vstack([held(400, 0, 0), held(150, 4, 10), held(300, 0, 0), held(500, -9, 14),
+                   held(200, 0, 0)])
+    w[850:930, 1] = -29.0
+    w += np.random.default_rng(3).normal(0.0, 0.3, w.shape)
+    truth = [0, 400, 550, 850, 1350]
+    found = change_point_segmentation(_standardised(_contact_scale(w)), 5, 30, 1).starts
+    assert np.max(np.abs(found - truth)) <= 3
+    raw = change_point_segmentation(_standardised(w), 5, 30, 1).starts
+    assert np.max(np.abs(raw - truth)) > 50      # what the compression is for

@@ -86,6 +86,21 @@ def _min_samples(min_duration_s: float, rate_hz: float) -> int:
     return max(1, int(round(min_duration_s * rate_hz)))
 
 
+def _contact_scale(wrench: np.ndarray) -> np.ndarray:
+    """The wrench log-compressed above the sensor's error scale: sign(w) log(1 + |w| / s).
+
+    Whether a contact carries force is what tells one CF from the next; how hard it presses
+    varies inside a CF (the force overshoot on entering a corner). On the raw wrench the
+    least-squares fit spends a boundary on such an overshoot and skips a short, light visit;
+    on a log scale a contact's onset (from the sensor's error, s, to its load) outweighs a
+    change of its load. s is the run-to-run wrench error of the trainer's default
+    (``DEFAULT_WRENCH_BIAS_STD``): below it the wrench is the sensor's own error.
+    """
+    from cf_recognition.cli.trainer import DEFAULT_WRENCH_BIAS_STD
+    scale = np.asarray(DEFAULT_WRENCH_BIAS_STD, dtype=np.float64)
+    return np.sign(wrench) * np.log1p(np.abs(wrench) / scale)
+
+
 def _standardised(X: np.ndarray) -> np.ndarray:
     scale = X.std(axis=0)
     return (X - X.mean(axis=0)) / np.where(scale > 0, scale, 1.0)
@@ -153,10 +168,10 @@ def propose_labels(dataset, sequence: Sequence[str], model=None, rounds: int = 0
         else:
             # Change points of the wrench alone: a CF is which contacts carry force, while the
             # pose also moves inside one CF (every approach in free space), so pose change
-            # points mark motions rather than contacts.
+            # points mark motions rather than contacts. The wrench is log-compressed first.
             step = max(1, int(np.ceil(len(ds) / BOOTSTRAP_GRID_POINTS)))
-            alignment = change_point_segmentation(_standardised(ds.wrench), len(sequence), d,
-                                                  step)
+            alignment = change_point_segmentation(_standardised(_contact_scale(ds.wrench)),
+                                                  len(sequence), d, step)
     except AlignmentError as err:
         raise CFRecognitionError(f'{dataset.paths[0]}: {err}') from err
     shifts: list[float] = []

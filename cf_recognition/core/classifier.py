@@ -363,7 +363,9 @@ class CFClassifier(ParamsMixin):
                             else (np.asarray(self.bias_std, dtype=np.float64) / scale) ** 2)
         varies = X.std(axis=0) > 0.0  # a feature constant over all training data: no information
         Z = (X - mean) / scale
-        self._ramp_setup(X, Z, masks, d)
+        #: the CF taken for free space (the weakest mean force): no load-ramp copies
+        self._free_index = _weakest_force(np.linalg.norm(X[:, :3], axis=1), masks)
+        self._ramp_setup(Z, masks, d)
         names = FEATURE_NAMES if d == len(FEATURE_NAMES) else [f'feature {j}' for j in range(d)]
         for cf, mask in zip(cf_labels, masks):
             stuck = np.flatnonzero(varies & (np.ptp(X[mask], axis=0) == 0.0))
@@ -399,7 +401,7 @@ class CFClassifier(ParamsMixin):
             if self.n_components == 'auto' and self.selection == 'cv':
                 free_types = None
                 if self.free_space_covariance_candidates is not None:
-                    free = cf_labels[self._free_space_index(X, masks)]
+                    free = cf_labels[self._free_index]
                     free_types = {free: tuple(self.free_space_covariance_candidates)}
                 selected = self._cross_validate(Z, labels, cf_labels, groups, seeds, free_types)
             for i, (cf, mask) in enumerate(zip(cf_labels, masks)):
@@ -563,7 +565,7 @@ class CFClassifier(ParamsMixin):
             max_iter=self.max_iter, n_init=self.n_init, init_params=self.init_params,
             random_state=seed, param_tol=self.param_tol, **prior).fit(Z), n_recordings)
 
-    def _ramp_setup(self, X: np.ndarray, Z: np.ndarray, masks, d: int) -> None:
+    def _ramp_setup(self, Z: np.ndarray, masks, d: int) -> None:
         """The load ramp's reference: free space's index and mean wrench (standardised)."""
         self._ramp_ref: tuple[int, np.ndarray] | None = None
         if not self.load_ramp:
@@ -571,13 +573,8 @@ class CFClassifier(ParamsMixin):
         if d != len(FEATURE_NAMES):
             raise TrainingError(f'load_ramp needs the {len(FEATURE_NAMES)} features of '
                                 f'FEATURE_NAMES (the wrench first), got {d}: set it to 0')
-        free = self._free_space_index(X, masks)
+        free = self._free_index
         self._ramp_ref = (free, Z[masks[free], :6].mean(axis=0))
-
-    @staticmethod
-    def _free_space_index(X: np.ndarray, masks) -> int:
-        """The CF taken for free space: the weakest mean force (the first three features)."""
-        return _weakest_force(np.linalg.norm(X[:, :3], axis=1), masks)
 
     def _ramped(self, Zc: np.ndarray, cf_index: int, seed: int) -> np.ndarray:
         """Zc (one CF's standardised samples) with its load-ramp copies appended (``load_ramp``);

@@ -8,8 +8,10 @@ B run, none of them a training run of any pair. Methods, all on the same feature
 * ``default``: what ``cf-recognition train`` does by default (per-CF selection by
   cross-validation across the demonstrations, held-out CSR, ``core.selection``; every
   component widened by the run-to-run wrench offset, ``--wrench-bias-std``; each contact CF
-  fitted with load-ramp copies, ``--load-ramp``);
-* ``--load-ramp 0``: the same without the load-ramp copies;
+  fitted with load-ramp copies, ``--load-ramp``; each contact CF's pose covariance times 1 + 1/K,
+  ``--contact-pose-spread``);
+* ``--contact-pose-spread 0``: the same without the contact poses widened;
+* ``--load-ramp 0``: the default without the load-ramp copies;
 * ``free space diagonal only``: the default with free space chosen among diagonal mixtures
   only (``train_model(free_space_covariance=['diag'])``; measured, not the default);
 * ``--wrench-bias-std 0``: the same without the widening;
@@ -25,8 +27,8 @@ B run, none of them a training run of any pair. Methods, all on the same feature
 * ``--preset paper``: three full-covariance components per CF, fixed, not widened, no
   load-ramp copies;
 * ``--components 1``: one Gaussian per CF, widened and with load-ramp copies as the default,
-  and without either (single-Gaussian Bayes, ``--components 1 --wrench-bias-std 0
-  --load-ramp 0``);
+  and without any of it (single-Gaussian Bayes, ``--components 1 --wrench-bias-std 0
+  --load-ramp 0 --contact-pose-spread 0``);
 * ``SGB``: stochastic gradient boosting (``core.baselines.SGB``, scikit-learn);
 * ``default + hmm``: the default model with the sticky-HMM filter (``--smoothing hmm``).
 
@@ -42,8 +44,9 @@ Nothing is chosen on these runs: selection inside ``train`` sees only the traini
 Seeds (none used elsewhere in the repository): with ``--seed-base`` B (default 100), training
 runs A B+1..B+8, test runs A B+11..B+18 and B B+21..B+28; pair p trains on A B+p (1 demo) or
 A B+p and the next two training runs, cyclic (3 demos). Several bases (comma-separated) pool
-their pairs. The README's figures come from bases 500, 700 and 900: held-out runs nobody had
-looked at when the default was settled. Bags are cached in ``--cache`` (default
+their pairs. The README's figures come from bases 1600, 1700, 1800 and 1900 (held-out runs
+simulated after the default was settled) and 1200, 1300, 1400 and 1500 (held out from every
+choice, looked at under the former default). Bags are cached in ``--cache`` (default
 /tmp/cf_generalization_bags), never the repository.
 """
 from __future__ import annotations
@@ -143,6 +146,7 @@ def main() -> int:
 
     methods = {
         'default': {},
+        '--contact-pose-spread 0': {'contact_pose_spread': 0.0},
         '--load-ramp 0': {'load_ramp': 0.0},
         'free space diagonal only': {'free_space_covariance': ['diag']},
         '--wrench-bias-std 0': {'wrench_bias_std': None},
@@ -152,10 +156,11 @@ def main() -> int:
         'default, loglik': {'cv_criterion': 'loglik'},
         'default + tied, spherical': {'covariance_candidates': ('full', 'tied', 'diag',
                                                                 'spherical')},
-        '--preset paper': {'n_components': 3, 'wrench_bias_std': None, 'load_ramp': 0.0},
+        '--preset paper': {'n_components': 3, 'wrench_bias_std': None, 'load_ramp': 0.0,
+                           'contact_pose_spread': 0.0},
         '--components 1': {'n_components': 1},
-        '--components 1 --wrench-bias-std 0 --load-ramp 0': {
-            'n_components': 1, 'wrench_bias_std': None, 'load_ramp': 0.0},
+        'single-Gaussian Bayes': {'n_components': 1, 'wrench_bias_std': None, 'load_ramp': 0.0,
+                                  'contact_pose_spread': 0.0},
     }
     rows = collections.defaultdict(list)       # (method, demos, task) -> [csr]
     by_run = {}                                # (method, demos, task, pair) -> csr
@@ -230,12 +235,13 @@ def main() -> int:
                 by_run[('SGB', demos, task, pair)] = value
         print(f'  pair {pairs.index(pair) + 1}/{len(pairs)} done', file=sys.stderr, flush=True)
 
-    order = ['default', '--load-ramp 0', 'free space diagonal only', '--wrench-bias-std 0',
+    order = ['default', '--contact-pose-spread 0', '--load-ramp 0', 'free space diagonal only',
+             '--wrench-bias-std 0',
              '--cv-folds recordings', '--reg-covar auto',
              '10 samples per parameter',
              'default, loglik',
              'default + tied, spherical', '--preset paper', '--components 1',
-             '--components 1 --wrench-bias-std 0 --load-ramp 0', 'SGB', 'default + hmm']
+             'single-Gaussian Bayes', 'SGB', 'default + hmm']
     print(f'CSR on held-out runs, median / worst over {len(pairs)} pairs (%)')
     print(f'{"train":<48} {"demos":>5}  {"task A":>15}  {"task B":>15}')
     for name in order:

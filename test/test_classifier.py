@@ -270,7 +270,7 @@ def test_is_a_scikit_learn_estimator_clone_and_grid_search():
                            'random_state', 'param_tol', 'n_components_range', 'selection',
                            'holdout_fraction', 'rejection_quantile', 'cv_criterion', 'cv_blocks',
                            'bias_std', 'cv_scheme', 'load_ramp',
-                           'free_space_covariance_candidates',
+                           'free_space_covariance_candidates', 'contact_pose_spread',
                            'cv_guard', 'covariance_candidates', 'reg_covar_candidates',
                            'prior_strength_candidates', 'samples_per_parameter'}
     twin = base.clone(clf)

@@ -106,14 +106,15 @@ def test_a_bad_share_is_refused(share):
         CFClassifier(n_components=1, load_ramp=share).fit(X, y)
 
 
-def test_the_copies_need_the_wrench_features():
+@pytest.mark.parametrize('option, value', [('load_ramp', 0.1), ('contact_pose_spread', 1.0)])
+def test_the_copies_and_the_contact_poses_need_the_12_features(option, value):
     rng = np.random.default_rng(SEED)
     X = rng.normal(size=(200, 4))
     X[100:, 0] += 5.0
     y = np.array(['a'] * 100 + ['b'] * 100)
-    with pytest.raises(TrainingError, match='load_ramp needs the 12 features'):
-        CFClassifier(n_components=1, load_ramp=0.1).fit(X, y)
-    CFClassifier(n_components=1, load_ramp=0.0).fit(X, y)
+    with pytest.raises(TrainingError, match=f'{option} needs the 12 features'):
+        CFClassifier(n_components=1, **{option: value}).fit(X, y)
+    CFClassifier(n_components=1, **{option: 0.0}).fit(X, y)
 
 
 def test_the_model_file_keeps_the_share(tmp_path):

@@ -72,7 +72,8 @@ def method_factories(n_components: int | str = 'auto', reg_covar: float | None =
     per CF, components, covariance type and regularisation chosen by cross-validation across
     the training bags; every component widened by the run-to-run wrench offset,
     ``DEFAULT_WRENCH_BIAS_STD``; each contact CF fitted with load-ramp copies,
-    ``DEFAULT_LOAD_RAMP``), 'EM-GMM (paper)' the paper's model (three full components per
+    ``DEFAULT_LOAD_RAMP``; contact poses widened, ``DEFAULT_CONTACT_POSE_SPREAD``),
+    'EM-GMM (paper)' the paper's model (three full components per
     CF, fixed, not widened: ``train --preset paper``), whose figures the paper's columns
     hold.
     ``reg_covar`` (standardised units) is the variance floor of every density-based method
@@ -80,6 +81,7 @@ def method_factories(n_components: int | str = 'auto', reg_covar: float | None =
     default (1e-6; 'auto' chooses among several).
     """
     from cf_recognition.cli.trainer import (
+        DEFAULT_CONTACT_POSE_SPREAD,
         DEFAULT_LOAD_RAMP,
         DEFAULT_WRENCH_BIAS_STD,
         bias_vector,
@@ -89,7 +91,8 @@ def method_factories(n_components: int | str = 'auto', reg_covar: float | None =
     from cf_recognition.core.features import FEATURE_NAMES
     reg = {} if reg_covar is None else {'reg_covar': float(reg_covar)}
     em_reg = {**reg, 'bias_std': bias_vector(DEFAULT_WRENCH_BIAS_STD, len(FEATURE_NAMES)),
-              'load_ramp': DEFAULT_LOAD_RAMP}
+              'load_ramp': DEFAULT_LOAD_RAMP,
+              'contact_pose_spread': DEFAULT_CONTACT_POSE_SPREAD}
     if n_components == 'auto' and reg_covar is not None:
         em_reg['reg_covar_candidates'] = [float(reg_covar)]
     return {

@@ -61,6 +61,12 @@ DEFAULT_WRENCH_BIAS_STD = (0.87, 0.87, 0.87, 0.40, 0.40, 0.40)
 #: load it holds in the simulated programmed runs, and the copies' loads, s ~ U(0, 1) of the
 #: held one, stand for those samples (docs/architecture.md, "Load ramps", has the count).
 DEFAULT_LOAD_RAMP = 0.1
+#: How far beyond its demonstrated poses a contact is expected (CFClassifier
+#: ``contact_pose_spread``): each contact CF's pose covariance is multiplied by 1 + c / K on K
+#: recordings, the next run's place on the contact's manifold taken to be offset from the
+#: demonstrations' by a draw of their own pose spread, halved (docs/architecture.md, "Contact
+#: poses", has the model and the development runs that chose c).
+DEFAULT_CONTACT_POSE_SPREAD = 1.0
 
 
 def _components(value: str):
@@ -251,6 +257,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'through all loads up to the one it holds, which a demonstration '
                              f'shows only where it enters from free space (default '
                              f'{DEFAULT_LOAD_RAMP:g}, the share of such ramps in simulated runs)')
+    parser.add_argument('--contact-pose-spread', type=nonnegative_float, default=None,
+                        metavar='C',
+                        help="each contact CF's pose covariance is multiplied by 1 + C / K on K "
+                             'bags (0: none): a contact is held anywhere along its manifold '
+                             '(a face slides on a plane), a demonstration shows only the part '
+                             f'its program visits (default {DEFAULT_CONTACT_POSE_SPREAD:g})')
     parser.add_argument('--reg-covar', type=_reg_covar, default=None, metavar='V|auto',
                         help='variance added to every covariance diagonal, in standardised '
                              "units (default 1e-6); 'auto' (with --selection cv): chosen per "
@@ -330,7 +342,8 @@ SELECTION_OPTIONS = {'components': '--components', 'selection': '--selection',
                      'cv_score': '--cv-score', 'cv_folds': '--cv-folds',
                      'covariance': '--covariance',
                      'reg_covar': '--reg-covar', 'wrench_bias_std': '--wrench-bias-std',
-                     'load_ramp': '--load-ramp'}
+                     'load_ramp': '--load-ramp',
+                     'contact_pose_spread': '--contact-pose-spread'}
 
 
 def model_settings(args: argparse.Namespace) -> dict:
@@ -345,7 +358,8 @@ def model_settings(args: argparse.Namespace) -> dict:
             raise CFRecognitionError(
                 f'--preset paper fixes the model (3 full components per CF); it cannot be '
                 f'combined with {", ".join(given)}: drop them, or drop --preset')
-        return {**PAPER_PRESET, 'wrench_bias_std': None, 'load_ramp': 0.0}
+        return {**PAPER_PRESET, 'wrench_bias_std': None, 'load_ramp': 0.0,
+                'contact_pose_spread': 0.0}
     components = 'auto' if args.components is None else args.components
     bias = getattr(args, 'wrench_bias_std', None)
     settings = {'n_components': components,
@@ -353,7 +367,11 @@ def model_settings(args: argparse.Namespace) -> dict:
                 'reg_covar': 1e-6 if args.reg_covar in (None, 'auto') else args.reg_covar,
                 'wrench_bias_std': DEFAULT_WRENCH_BIAS_STD if bias is None else (bias or None),
                 'load_ramp': (DEFAULT_LOAD_RAMP if getattr(args, 'load_ramp', None) is None
-                              else args.load_ramp)}
+                              else args.load_ramp),
+                'contact_pose_spread': (
+                    DEFAULT_CONTACT_POSE_SPREAD
+                    if getattr(args, 'contact_pose_spread', None) is None
+                    else args.contact_pose_spread)}
     if args.reg_covar == 'auto' and (components != 'auto' or args.selection not in (None, 'cv')
                                      or getattr(args, 'structure', 'joint') == 'per_signal'):
         raise CFRecognitionError("--reg-covar auto is chosen by the cross-validation: it needs "
@@ -391,6 +409,7 @@ def train_model(dataset, n_components='auto', structure: str = 'joint',
                 wrench_bias_std: Sequence[float] | None = DEFAULT_WRENCH_BIAS_STD,
                 load_ramp: float = DEFAULT_LOAD_RAMP,
                 free_space_covariance: Sequence[str] | None = None,
+                contact_pose_spread: float = DEFAULT_CONTACT_POSE_SPREAD,
                 **selection):
     """Fit a CFModel on a Dataset (features from an extractor fitted to its orientations).
 
@@ -406,7 +425,9 @@ def train_model(dataset, n_components='auto', structure: str = 'joint',
     ``load_ramp``: the share of load-ramp copies per contact CF (CFClassifier ``load_ramp``;
     0: none). ``free_space_covariance``: the covariance types the 'cv' selection tries for
     free space (CFClassifier ``free_space_covariance_candidates``; None, the default: as
-    every CF; docs/architecture.md, "Free space", says why).
+    every CF; docs/architecture.md, "Free space", says why). ``contact_pose_spread``: c of
+    the contact CFs' pose covariance times 1 + c / K (CFClassifier ``contact_pose_spread``;
+    0: none).
     Returns (model, timing) where timing holds ``features_s`` and ``fit_s``. Raises
     TrainingError (too few samples for the components, a single CF, ...).
     """
@@ -425,6 +446,7 @@ def train_model(dataset, n_components='auto', structure: str = 'joint',
                               cv_guard=int(round(cv_guard_s * rate)),
                               bias_std=bias_vector(wrench_bias_std, X.shape[1]),
                               load_ramp=load_ramp,
+                              contact_pose_spread=contact_pose_spread,
                               free_space_covariance_candidates=(
                                   None if free_space_covariance is None
                                   else list(free_space_covariance)),
@@ -707,6 +729,13 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
               f'copies (--load-ramp; 0: none); {seen}', file=out)
     else:
         print(f'no load-ramp copies (--load-ramp 0 or --preset paper); {seen}', file=out)
+    if clf.contact_pose_spread:
+        print(f'contact CFs (all but {clf.free_space_label_}) widened in pose: covariance '
+              f'times 1 + {clf.contact_pose_spread:g} / K on K bags (--contact-pose-spread; '
+              '0: none)', file=out)
+    else:
+        print('contact poses not widened (--contact-pose-spread 0 or --preset paper)',
+              file=out)
     frame = model.extractor.pose_frame
     if frame == 'fixture':
         where = model.extractor.training_fixture
@@ -729,6 +758,7 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
             'wrench_bias_std': None if clf.bias_std is None else list(clf.bias_std[:6]),
             'load_ramp': float(clf.load_ramp),
             'load_ramp_measured': ramps,
+            'contact_pose_spread': float(clf.contact_pose_spread),
             'cv_csr': None if cv is None else cv['cv_csr'],
             'cv_csr_by_folds': None if cv is None else cv.get('cv_csr_by_folds') or None,
             'next_run_csr': next_run.get('csr'),

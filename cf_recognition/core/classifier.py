@@ -168,6 +168,14 @@ class CFClassifier(ParamsMixin):
     free_space_covariance_candidates : list of str or None (default: as every CF)
         The 'cv' selection's covariance types for free space (the CF of the weakest mean
         force) instead of ``covariance_candidates`` (docs/architecture.md, "Free space").
+    contact_pose_spread : float >= 0, default 0 (off)
+        A contact is held wherever its surfaces meet, along a manifold (a face on a plane
+        slides and turns on it), and a demonstration shows only the part of it that its
+        program visits. Every component of each CF but free space is convolved with
+        ``contact_pose_spread / K`` times its own pose covariance (the last six features,
+        ``FEATURE_NAMES``; K the recordings holding the CF): its pose block times
+        ``1 + contact_pose_spread / K``, so it stays tight across the manifold and widens along
+        it. Inside the cross-validation as well (docs/architecture.md, "Contact poses").
 
     Attributes (after fit)
     ----------------------
@@ -195,7 +203,8 @@ class CFClassifier(ParamsMixin):
                  samples_per_parameter: float = SAMPLES_PER_PARAMETER,
                  bias_std: Sequence[float] | None = None, cv_scheme: str = DEFAULT_FOLD_SCHEME,
                  load_ramp: float = 0.0,
-                 free_space_covariance_candidates: Sequence[str] | None = None):
+                 free_space_covariance_candidates: Sequence[str] | None = None,
+                 contact_pose_spread: float = 0.0):
         self.n_components = n_components
         self.structure = structure
         self.covariance_type = covariance_type
@@ -222,6 +231,7 @@ class CFClassifier(ParamsMixin):
         self.cv_scheme = cv_scheme
         self.load_ramp = load_ramp
         self.free_space_covariance_candidates = free_space_covariance_candidates
+        self.contact_pose_spread = contact_pose_spread
 
     _estimator_type = 'classifier'
 
@@ -296,6 +306,11 @@ class CFClassifier(ParamsMixin):
         if not (isinstance(self.load_ramp, (int, float, np.floating))
                 and 0.0 <= float(self.load_ramp) <= 1.0):
             raise TrainingError(f'load_ramp must be a number in [0, 1], got {self.load_ramp!r}')
+        spread = self.contact_pose_spread
+        if isinstance(spread, bool) or not (isinstance(spread, (int, float, np.floating))
+                                            and np.isfinite(spread) and spread >= 0.0):
+            raise TrainingError('contact_pose_spread must be a finite number >= 0, '
+                                f'got {spread!r}')
         if not self.samples_per_parameter > 0.0:
             raise TrainingError('samples_per_parameter must be > 0, '
                                 f'got {self.samples_per_parameter!r}')
@@ -365,7 +380,11 @@ class CFClassifier(ParamsMixin):
         Z = (X - mean) / scale
         #: the CF taken for free space (the weakest mean force): no load-ramp copies
         self._free_index = _weakest_force(np.linalg.norm(X[:, :3], axis=1), masks)
+        self.free_space_label_ = cf_labels[self._free_index]
         self._ramp_setup(Z, masks, d)
+        if self.contact_pose_spread and d != len(FEATURE_NAMES):
+            raise TrainingError(f'contact_pose_spread needs the {len(FEATURE_NAMES)} features '
+                                f'of FEATURE_NAMES (the pose last), got {d}: set it to 0')
         names = FEATURE_NAMES if d == len(FEATURE_NAMES) else [f'feature {j}' for j in range(d)]
         for cf, mask in zip(cf_labels, masks):
             stuck = np.flatnonzero(varies & (np.ptp(X[mask], axis=0) == 0.0))
@@ -411,7 +430,7 @@ class CFClassifier(ParamsMixin):
                 n_rec = 1 if groups is None else int(np.unique(groups[mask]).size)
                 if selected is not None:
                     try:
-                        mix = self._fit_candidate(Zc, selected[cf], seed, n_rec)
+                        mix = self._fit_candidate(Zc, selected[cf], seed, n_rec, i)
                     except TrainingError as err:  # validated on fewer samples; rare
                         fallback = Candidate(1, 'full', self.reg_covar, 0.0)
                         assert self.cv_report_ is not None  # set with selected
@@ -420,17 +439,19 @@ class CFClassifier(ParamsMixin):
                             f'samples ({err}); fallback: 1 full-covariance component')
                         selected[cf] = fallback
                         self.cv_report_['selected'][cf] = fallback.as_dict()
-                        mix = self._fit_candidate(Zc, fallback, seed, n_rec)
+                        mix = self._fit_candidate(Zc, fallback, seed, n_rec, i)
                     self.mixtures_.append(mix)
                     self.n_components_[cf] = int(mix.n_components)
                     converged, n_iter = bool(mix.converged_), int(mix.n_iter_)
                 elif self.structure == 'joint':
-                    mix = self._widened(self._fit_one(Zc, self.covariance_type, seed), n_rec)
+                    mix = self._widened(self._fit_one(Zc, self.covariance_type, seed), n_rec,
+                                        cf_index=i)
                     self.mixtures_.append(mix)
                     self.n_components_[cf] = int(mix.n_components)
                     converged, n_iter = bool(mix.converged_), int(mix.n_iter_)
                 else:
-                    row = [self._widened(self._fit_one(Zc[:, [j]], 'full', seed + j), n_rec, j)
+                    row = [self._widened(self._fit_one(Zc[:, [j]], 'full', seed + j), n_rec, j,
+                                         cf_index=i)
                            for j in range(d)]
                     self.mixtures_.append(row)
                     self.n_components_[cf] = [int(m.n_components) for m in row]
@@ -548,9 +569,9 @@ class CFClassifier(ParamsMixin):
                 "the mixtures may trace the training path ('auto' caps them)")
 
     def _fit_candidate(self, Z: np.ndarray, cand: Candidate, seed: int,
-                       n_recordings: int = 1) -> GaussianMixture:
-        """One CF's mixture of candidate ``cand`` on its standardised samples Z (n, d) from
-        ``n_recordings`` recordings.
+                       n_recordings: int = 1, cf_index: int | None = None) -> GaussianMixture:
+        """The mixture of candidate ``cand`` for CF ``cf_index`` on its standardised samples
+        Z (n, d) from ``n_recordings`` recordings.
 
         The inverse-Wishart prior's target is the CF's own per-signal variance (a diagonal
         covariance), with n_0 = prior_strength * n / n_components pseudo-samples.
@@ -563,7 +584,8 @@ class CFClassifier(ParamsMixin):
         return self._widened(GaussianMixture(
             k, covariance_type=cand.covariance_type, tol=self.tol, reg_covar=cand.reg_covar,
             max_iter=self.max_iter, n_init=self.n_init, init_params=self.init_params,
-            random_state=seed, param_tol=self.param_tol, **prior).fit(Z), n_recordings)
+            random_state=seed, param_tol=self.param_tol, **prior).fit(Z), n_recordings,
+            cf_index=cf_index)
 
     def _ramp_setup(self, Z: np.ndarray, masks, d: int) -> None:
         """The load ramp's reference: free space's index and mean wrench (standardised)."""
@@ -593,16 +615,25 @@ class CFClassifier(ParamsMixin):
         return np.concatenate([Zc, copies])
 
     def _widened(self, mix: GaussianMixture, n_recordings: int,
-                 feature: int | None = None) -> GaussianMixture:
-        """``mix`` (standardised units, fitted on ``n_recordings`` recordings) with the
-        recording-to-recording offset (``bias_std``) added: 2 s**2 / K to every covariance;
-        ``feature``: the one signal of a 1-D mixture."""
+                 feature: int | None = None, cf_index: int | None = None) -> GaussianMixture:
+        """``mix`` (standardised units, fitted on ``n_recordings`` = K recordings of CF
+        ``cf_index``) with the recording-to-recording offset (``bias_std``) added, 2 s**2 / K
+        to every covariance, and for a contact CF its pose block times
+        ``1 + contact_pose_spread / K``. ``feature``: the one signal of a 1-D mixture."""
+        k = max(1, n_recordings)
+        wide = mix
         add = getattr(self, '_bias_var_z', None)
-        if add is None:
-            return mix
-        add = add * (2.0 / max(1, n_recordings))
-        wide = mix.with_added_variance(add if feature is None else add[[feature]])
-        if hasattr(mix, 'selection_scores_'):
+        if add is not None:
+            add = add * (2.0 / k)
+            wide = wide.with_added_variance(add if feature is None else add[[feature]])
+        spread = float(self.contact_pose_spread or 0.0)
+        if spread and cf_index is not None and cf_index != getattr(self, '_free_index', None):
+            pose = np.arange(6, len(FEATURE_NAMES))
+            if feature is None:
+                wide = wide.with_block_inflated(pose, 1.0 + spread / k)
+            elif feature in pose:
+                wide = wide.with_block_inflated([0], 1.0 + spread / k)
+        if wide is not mix and hasattr(mix, 'selection_scores_'):
             wide.selection_scores_ = mix.selection_scores_  # type: ignore[attr-defined]
         return wide
 
@@ -613,7 +644,7 @@ class CFClassifier(ParamsMixin):
                           scheme=self.cv_scheme)
         def fit(Zc, cand, i, n_recordings):
             return self._fit_candidate(self._ramped(Zc, i, seeds[i]), cand, seeds[i],
-                                       n_recordings)
+                                       n_recordings, i)
 
         hi = self.n_components_range[1]
         result, caps = cross_validate(

@@ -465,6 +465,40 @@ class GaussianMixture(BaseMixture):
             cov = cov + add[0]
         else:
             kind, cov = 'diag', cov[:, None] + add
+        return self._with_covariances(cov, kind)
+
+    def with_block_inflated(self, features, factor: float) -> GaussianMixture:
+        """The mixture with every component convolved with a zero-mean Gaussian whose
+        covariance is ``factor - 1`` times the component's own covariance on ``features``
+        (indices): that block of every covariance times ``factor``, the rest (and the
+        cross terms) unchanged, means and weights unchanged. ``factor`` >= 1.
+
+        'spherical' becomes 'diag' unless ``features`` holds every feature.
+        """
+        self._check_is_fitted()
+        k, d = self.means_.shape
+        idx = np.unique(np.asarray(features, dtype=np.int64).ravel())
+        f = float(factor)
+        if idx.size == 0 or idx.min() < 0 or idx.max() >= d:
+            raise TrainingError(f'features must be indices in [0, {d}), got {features!r}')
+        if not (np.isfinite(f) and f >= 1.0):
+            raise TrainingError(f'factor must be a finite number >= 1, got {factor!r}')
+        kind, cov = self.covariance_type, np.array(self.covariances_, dtype=np.float64)
+        if kind == 'full':
+            cov[:, idx[:, None], idx[None, :]] *= f
+        elif kind == 'tied':
+            cov[idx[:, None], idx[None, :]] *= f
+        elif kind == 'diag':
+            cov[:, idx] *= f
+        elif idx.size == d:
+            cov = cov * f
+        else:
+            kind, cov = 'diag', np.repeat(cov[:, None], d, axis=1)
+            cov[:, idx] *= f
+        return self._with_covariances(cov, kind)
+
+    def _with_covariances(self, cov: np.ndarray, kind: str) -> GaussianMixture:
+        """This fitted mixture with other covariances (of type ``kind``), the rest kept."""
         params = {key: value for key, value in self.get_params().items()
                   if key not in ('n_components', 'covariance_type')}
         mix = type(self).from_parameters(self.weights_, self.means_, cov, kind, **params)

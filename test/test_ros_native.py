@@ -299,7 +299,9 @@ def test_two_namespaced_robots_run_side_by_side(probe, tmp_path, sim_model):
     for ns, score in scores.items():
         (other,) = set(robots) - {ns}
         own = set(output_stamps[ns]) & wrench_stamps[ns]
-        crossed = set(output_stamps[ns]) & wrench_stamps[other]
+        # a stamp both simulators put on a sample (two wall clocks can agree to the tick)
+        # tells nothing: only one the other robot alone published is crosstalk
+        crossed = (set(output_stamps[ns]) & wrench_stamps[other]) - wrench_stamps[ns]
         recognizer = statuses[f'{ns}/recognizer: contact formation']
         simulator = statuses[f'{ns}/lwr_sim: simulator']
         # one robot, one hardware_id: the FRI stream in its namespace

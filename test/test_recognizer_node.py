@@ -200,8 +200,9 @@ class Peer:
             if self._first_unconfirmed:
                 # A node in another process may match our writers a little after we matched
                 # its reader: repeat the first sample until an answer proves the path (a
-                # repeat that arrives after all is dropped there as a repeated stamp).
-                for _ in range(20):
+                # repeat that arrives after all is dropped there as a repeated stamp). 20 s
+                # at most: a node started beside two busy cores once needed more than 10.
+                for _ in range(40):
                     if self.spin_until(lambda: len(self.cfs) > first, timeout_s=0.5):
                         break
                     self.send(start_ns, stream, i)

@@ -63,9 +63,10 @@ DEFAULT_WRENCH_BIAS_STD = (0.87, 0.87, 0.87, 0.40, 0.40, 0.40)
 DEFAULT_LOAD_RAMP = 0.1
 #: How far beyond its demonstrated poses a contact is expected (CFClassifier
 #: ``contact_pose_spread``): each contact CF's pose covariance is multiplied by 1 + c / K on K
-#: recordings, the next run's place on the contact's manifold taken to be offset from the
-#: demonstrations' by a draw of their own pose spread, halved (docs/architecture.md, "Contact
-#: poses", has the model and the development runs that chose c).
+#: recordings: the next run's place on the contact's manifold is modelled as the
+#: demonstrations' moved by an offset whose covariance is c/2 times the CF's own pose covariance,
+#: per recording (docs/architecture.md, "Contact poses", has the model and the development runs
+#: that chose c = 1).
 DEFAULT_CONTACT_POSE_SPREAD = 1.0
 
 

@@ -187,7 +187,9 @@ class CFClassifier(ParamsMixin):
     if any, from the training samples);
     fit_report_ : list of dict per CF (label, n_samples, n_components, converged, n_iter,
     fit_s, mean_log_likelihood; with 'auto' and 'joint' also selection = {criterion, scores:
-    [[k, BIC or held-out mean log-likelihood], ...]}); n_features_in_ : int.
+    [[k, BIC or held-out mean log-likelihood], ...]}); n_features_in_ : int;
+    free_space_label_ : str, the CF taken for free space (the weakest mean force; no load-ramp
+    copies, no widened contact poses).
     """
 
     def __init__(self, n_components=3, structure: str = 'joint', covariance_type: str = 'full',

@@ -63,11 +63,19 @@ def _wait_until_it_hears_us(node, proc: subprocess.Popen, log: Path) -> None:
     try:
         _wait_for(lambda: client.services_are_ready(), 20.0, 'the recorder\'s parameter services',
                   proc, log)
-        future = client.get_parameters(['storage'])
+        # The client's readiness says only that the server's request reader is matched; a
+        # server that has not yet matched our reply reader drops its reply (rmw_fastrtps waits
+        # for it 100 ms), which a loaded machine can exceed: ask again every 2 s and take the
+        # first answer to any request, 20 s at most.
+        futures = []
         deadline = time.monotonic() + 20.0
-        while not future.done() and time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.05)
-        assert future.done() and future.result().values, 'the recorder never answered'
+        while not any(f.done() for f in futures) and time.monotonic() < deadline:
+            futures.append(client.get_parameters(['storage']))
+            retry = min(deadline, time.monotonic() + 2.0)
+            while not any(f.done() for f in futures) and time.monotonic() < retry:
+                executor.spin_once(timeout_sec=0.05)
+        answered = [f for f in futures if f.done()]
+        assert answered and answered[0].result().values, 'the recorder never answered'
     finally:
         executor.remove_node(node)
         executor.shutdown()

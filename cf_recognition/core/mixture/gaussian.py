@@ -476,7 +476,7 @@ class GaussianMixture(BaseMixture):
         'spherical' becomes 'diag' unless ``features`` holds every feature.
         """
         self._check_is_fitted()
-        k, d = self.means_.shape
+        d = self.means_.shape[1]
         idx = np.unique(np.asarray(features, dtype=np.int64).ravel())
         f = float(factor)
         if idx.size == 0 or idx.min() < 0 or idx.max() >= d:

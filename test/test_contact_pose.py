@@ -1,5 +1,5 @@
 """Contact poses widened along their manifold (``CFClassifier(contact_pose_spread=...)`` /
-``train --contact-pose-spread``): every contact CF's pose block is multiplied by 1 + c / K, so
+``train --contact-pose-spread``): every contact CF's pose block is multiplied by 1 + c, so
 a contact held further along its plane than the demonstration went is still that contact,
 free space is left as it is, and ``GaussianMixture.with_block_inflated`` does the arithmetic."""
 from __future__ import annotations
@@ -51,6 +51,7 @@ def test_a_contact_further_along_its_plane_is_still_that_contact():
 
 @pytest.mark.parametrize('n_recordings', [1, 2])
 def test_the_contact_pose_block_is_multiplied_and_free_space_is_left(n_recordings):
+    # the same factor on one recording and on two: repeats do not narrow it
     X, y = _recording(np.random.default_rng(SEED))
     groups = np.arange(len(y)) % n_recordings
     plain = CFClassifier(n_components=2, contact_pose_spread=0.0).fit(X, y, groups)
@@ -60,8 +61,7 @@ def test_the_contact_pose_block_is_multiplied_and_free_space_is_left(n_recording
     np.testing.assert_array_equal(wide.mixtures_[fs].covariances_,
                                   plain.mixtures_[fs].covariances_)
     a, b = plain.mixtures_[slide].covariances_, wide.mixtures_[slide].covariances_
-    np.testing.assert_allclose(b[:, 6:, 6:], a[:, 6:, 6:] * (1 + 0.5 / n_recordings),
-                               rtol=1e-12)
+    np.testing.assert_allclose(b[:, 6:, 6:], a[:, 6:, 6:] * (1 + 0.5), rtol=1e-12)
     np.testing.assert_array_equal(b[:, :6, :], a[:, :6, :])     # wrench and cross terms
     np.testing.assert_array_equal(wide.mixtures_[slide].means_, plain.mixtures_[slide].means_)
 
@@ -123,7 +123,7 @@ def test_train_widens_the_contacts_by_default_and_says_so(tmp_path, capsys, bag)
     status, out, err = _train(capsys, bag, tmp_path / 'd.npz')
     assert status == 0, err
     assert json.loads(out)['contact_pose_spread'] == DEFAULT_CONTACT_POSE_SPREAD == 1.0
-    assert 'contact CFs (all but fs) widened in pose: covariance times 1 + 1 / K' in err
+    assert 'contact CFs (all but fs) widened in pose: covariance times 1 + 1 ' in err
     assert load_model(tmp_path / 'd.npz').classifier.contact_pose_spread == 1.0
     status, out, err = _train(capsys, bag, tmp_path / 'z.npz', '--contact-pose-spread', '0')
     assert status == 0 and json.loads(out)['contact_pose_spread'] == 0.0

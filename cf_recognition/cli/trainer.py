@@ -62,11 +62,11 @@ DEFAULT_WRENCH_BIAS_STD = (0.87, 0.87, 0.87, 0.40, 0.40, 0.40)
 #: held one, stand for those samples (docs/architecture.md, "Load ramps", has the count).
 DEFAULT_LOAD_RAMP = 0.1
 #: How far beyond its demonstrated poses a contact is expected (CFClassifier
-#: ``contact_pose_spread``): each contact CF's pose covariance is multiplied by 1 + c / K on K
-#: recordings: the next run's place on the contact's manifold is modelled as the
-#: demonstrations' moved by an offset whose covariance is c/2 times the CF's own pose covariance,
-#: per recording (docs/architecture.md, "Contact poses", has the model and the development runs
-#: that chose c = 1).
+#: ``contact_pose_spread``): each contact CF's pose covariance is multiplied by 1 + c, however
+#: many recordings: the next run's place on the contact's manifold is modelled as the
+#: demonstrations' moved by an offset whose covariance is c times the CF's own pose covariance,
+#: one offset per task sequence, which repeats of one program share (docs/architecture.md,
+#: "Contact poses", has the model and the development runs that chose c = 1).
 DEFAULT_CONTACT_POSE_SPREAD = 1.0
 
 
@@ -260,8 +260,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              f'{DEFAULT_LOAD_RAMP:g}, the share of such ramps in simulated runs)')
     parser.add_argument('--contact-pose-spread', type=nonnegative_float, default=None,
                         metavar='C',
-                        help="each contact CF's pose covariance is multiplied by 1 + C / K on K "
-                             'bags (0: none): a contact is held anywhere along its manifold '
+                        help="each contact CF's pose covariance is multiplied by 1 + C, however "
+                             'many bags (0: none): a contact is held anywhere along its manifold '
                              '(a face slides on a plane), a demonstration shows only the part '
                              f'its program visits (default {DEFAULT_CONTACT_POSE_SPREAD:g})')
     parser.add_argument('--reg-covar', type=_reg_covar, default=None, metavar='V|auto',
@@ -427,7 +427,7 @@ def train_model(dataset, n_components='auto', structure: str = 'joint',
     0: none). ``free_space_covariance``: the covariance types the 'cv' selection tries for
     free space (CFClassifier ``free_space_covariance_candidates``; None, the default: as
     every CF; docs/architecture.md, "Free space", says why). ``contact_pose_spread``: c of
-    the contact CFs' pose covariance times 1 + c / K (CFClassifier ``contact_pose_spread``;
+    the contact CFs' pose covariance times 1 + c (CFClassifier ``contact_pose_spread``;
     0: none).
     Returns (model, timing) where timing holds ``features_s`` and ``fit_s``. Raises
     TrainingError (too few samples for the components, a single CF, ...).
@@ -732,8 +732,8 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
         print(f'no load-ramp copies (--load-ramp 0 or --preset paper); {seen}', file=out)
     if clf.contact_pose_spread:
         print(f'contact CFs (all but {clf.free_space_label_}) widened in pose: covariance '
-              f'times 1 + {clf.contact_pose_spread:g} / K on K bags (--contact-pose-spread; '
-              '0: none)', file=out)
+              f'times 1 + {clf.contact_pose_spread:g} (--contact-pose-spread; 0: none)',
+              file=out)
     else:
         print('contact poses not widened (--contact-pose-spread 0 or --preset paper)',
               file=out)

@@ -172,10 +172,11 @@ class CFClassifier(ParamsMixin):
         A contact is held wherever its surfaces meet, along a manifold (a face on a plane
         slides and turns on it), and a demonstration shows only the part of it that its
         program visits. Every component of each CF but free space is convolved with
-        ``contact_pose_spread / K`` times its own pose covariance (the last six features,
-        ``FEATURE_NAMES``; K the recordings holding the CF): its pose block times
-        ``1 + contact_pose_spread / K``, so it stays tight across the manifold and widens along
-        it. Inside the cross-validation as well (docs/architecture.md, "Contact poses").
+        ``contact_pose_spread`` times its own pose covariance (the last six features,
+        ``FEATURE_NAMES``): its pose block times ``1 + contact_pose_spread``, so it stays
+        tight across the manifold and widens along it. The factor does not shrink with the
+        number of recordings: repeats of one program visit the same part of each manifold.
+        Inside the cross-validation as well (docs/architecture.md, "Contact poses").
 
     Attributes (after fit)
     ----------------------
@@ -621,7 +622,8 @@ class CFClassifier(ParamsMixin):
         """``mix`` (standardised units, fitted on ``n_recordings`` = K recordings of CF
         ``cf_index``) with the recording-to-recording offset (``bias_std``) added, 2 s**2 / K
         to every covariance, and for a contact CF its pose block times
-        ``1 + contact_pose_spread / K``. ``feature``: the one signal of a 1-D mixture."""
+        ``1 + contact_pose_spread`` (whatever K). ``feature``: the one signal of a 1-D
+        mixture."""
         k = max(1, n_recordings)
         wide = mix
         add = getattr(self, '_bias_var_z', None)
@@ -632,9 +634,9 @@ class CFClassifier(ParamsMixin):
         if spread and cf_index is not None and cf_index != getattr(self, '_free_index', None):
             pose = np.arange(6, len(FEATURE_NAMES))
             if feature is None:
-                wide = wide.with_block_inflated(pose, 1.0 + spread / k)
+                wide = wide.with_block_inflated(pose, 1.0 + spread)
             elif feature in pose:
-                wide = wide.with_block_inflated([0], 1.0 + spread / k)
+                wide = wide.with_block_inflated([0], 1.0 + spread)
         if wide is not mix and hasattr(mix, 'selection_scores_'):
             wide.selection_scores_ = mix.selection_scores_  # type: ignore[attr-defined]
         return wide

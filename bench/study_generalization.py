@@ -8,7 +8,7 @@ B run, none of them a training run of any pair. Methods, all on the same feature
 * ``default``: what ``cf-recognition train`` does by default (per-CF selection by
   cross-validation across the demonstrations, held-out CSR, ``core.selection``; every
   component widened by the run-to-run wrench offset, ``--wrench-bias-std``; each contact CF
-  fitted with load-ramp copies, ``--load-ramp``; each contact CF's pose covariance times 1 + 1/K,
+  fitted with load-ramp copies, ``--load-ramp``; each contact CF's pose covariance times 2,
   ``--contact-pose-spread``);
 * ``--contact-pose-spread 0``: the same without the contact poses widened;
 * ``--load-ramp 0``: the default without the load-ramp copies;

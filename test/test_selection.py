@@ -113,27 +113,6 @@ def test_folds_one_recording_visits_blocks_guards_and_fallback():
     assert set(plan.fold[420:].tolist()) == {-1}
 
 
-
-def test_a_brief_touch_of_a_cf_is_no_visit_of_its_own():
-    # a: one long visit and a 1-sample touch (on the way between two other contacts);
-    # b: two long visits and a 5-sample touch. A touch is a guard, never a fold of its own
-    labels = np.array(['a'] * 300 + ['c'] * 40 + ['a'] + ['c'] * 40
-                      + ['b'] * 80 + ['c'] * 40 + ['b'] * 5 + ['c'] * 40 + ['b'] * 80)
-    plan = make_folds(labels, None, n_blocks=3, guard=10, min_block=26, block_len=50)
-    a, b = labels == 'a', labels == 'b'
-    assert plan.fold[340] == -2 and plan.fold[501:506].tolist() == [-2] * 5
-    assert plan.scheme['a'] == ('6 time blocks in 3 folds, 10-sample guards; '
-                                '1 shorter than 26 samples not scored')
-    assert set(plan.fold[:300].tolist()) == {-2, 0, 1, 2}     # the blocks of the long visit
-    assert plan.scheme['b'] == 'leave one visit out (2 visits; 1 shorter than 26 samples ' \
-                               'not scored)'
-    assert set(plan.fold[381:461].tolist()) == {0} and set(plan.fold[546:626].tolist()) == {1}
-    # every fold holding a part of a CF out still trains on the rest of it
-    for f in range(plan.n_folds):
-        for m in (a, b):
-            if (plan.held(f) & m).any():
-                assert (plan.training(f) & m).sum() >= 26
-
 def test_folds_parts_hold_out_the_same_part_of_every_recording_and_both_adds_them():
     # two copies of one program: a visited twice, b once (blocks), c once and short
     one = ['a'] * 60 + ['b'] * 300 + ['a'] * 60 + ['c'] * 40

@@ -262,27 +262,16 @@ def make_folds(labels: np.ndarray, groups: np.ndarray | None = None, n_blocks: i
 def _split_parts(mask: np.ndarray, in_group: np.ndarray, n_folds: int, guard: int,
                  min_block: int, block_len: int):
     """One recording's share of a CF cut into fold parts: ([(sample indices, fold), ...],
-    description), or None when it is visited once and too short to cut.
-
-    A visit counts as one only with at least ``min_block`` samples: a shorter run of the
-    label (a contact touched on the way to another, a sample or two) cannot stand for the
-    CF, and holding the long visit out beside it would leave nothing to train on. Such runs
-    are guards (neither trained on nor scored in any fold)."""
+    description), or None when it is visited once and too short to cut."""
     idx_g = np.flatnonzero(in_group)
-    runs = [(idx_g[a], idx_g[b - 1] + 1) for a, b in _runs(mask[idx_g])]
-    visits = [(a, b) for a, b in runs if b - a >= min_block]
-    brief = [np.arange(a, b) for a, b in runs if b - a < min_block]
-    if not visits:
-        visits, brief = runs, []
-    out = [(seg[mask[seg]], -2) for seg in brief]
-    note = f'; {len(brief)} shorter than {min_block} samples not scored' if brief else ''
+    visits = [(idx_g[a], idx_g[b - 1] + 1) for a, b in _runs(mask[idx_g])]
     if len(visits) >= 2:
+        out = []
         for v, (a, b) in enumerate(visits):
             seg = np.arange(a, b)
             out.append((seg[mask[seg]], v % n_folds))
-        return out, f'leave one visit out ({len(visits)} visits{note})'
-    idx = np.concatenate([np.arange(a, b) for a, b in visits])
-    idx = idx[mask[idx]]
+        return out, f'leave one visit out ({len(visits)} visits)'
+    idx = np.flatnonzero(mask & in_group)
     m = idx.size
     n_sub = max(n_folds, m // max(1, block_len))
     usable = m - 2 * guard * (n_sub - 1)
@@ -292,12 +281,12 @@ def _split_parts(mask: np.ndarray, in_group: np.ndarray, n_folds: int, guard: in
     if usable < n_folds * min_block:
         return None
     edges = np.linspace(0, m, n_sub + 1).round().astype(int)
-    out.append((idx, -2))             # guards first; the blocks' cores overwrite them
+    out = [(idx, -2)]                 # guards first; the blocks' cores overwrite them
     for b in range(n_sub):
         lo = edges[b] + (guard if b > 0 else 0)
         hi = edges[b + 1] - (guard if b < n_sub - 1 else 0)
         out.append((idx[lo:hi], b % n_folds))
-    return out, f'{n_sub} time blocks in {n_folds} folds, {guard}-sample guards{note}'
+    return out, f'{n_sub} time blocks in {n_folds} folds, {guard}-sample guards'
 
 
 @dataclass

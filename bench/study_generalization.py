@@ -44,9 +44,9 @@ Nothing is chosen on these runs: selection inside ``train`` sees only the traini
 Seeds (none used elsewhere in the repository): with ``--seed-base`` B (default 100), training
 runs A B+1..B+8, test runs A B+11..B+18 and B B+21..B+28; pair p trains on A B+p (1 demo) or
 A B+p and the next two training runs, cyclic (3 demos). Several bases (comma-separated) pool
-their pairs. The README's figures come from bases 1600, 1700, 1800 and 1900 (held-out runs
-simulated after the default was settled) and 1200, 1300, 1400 and 1500 (held out from every
-choice, looked at under the former default). Bags are cached in ``--cache`` (default
+their pairs. The README's table comes from bases 2000, 2100, 2200 and 2300 and from 1600,
+1700, 1800 and 1900 (held-out runs; the README says which decisions they informed); its
+default figures also from 1200-1500 and 2400-2700. Bags are cached in ``--cache`` (default
 /tmp/cf_generalization_bags), never the repository.
 """
 from __future__ import annotations

@@ -1,0 +1,103 @@
+"""The docs stay navigable: a short README, relative links that resolve, cited sections that exist.
+
+Links are checked as GitHub renders them: a relative target must be a file or folder of the
+repository, and a ``#fragment`` into a Markdown page must be one of its headings' anchors.
+Links inside code (fenced blocks, inline code) and HTML comments are not links.
+"""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+README_MAX_LINES = 300
+PAGES = [ROOT / 'README.md', *sorted((ROOT / 'docs').glob('*.md'))]
+
+_FENCE = re.compile(r'^(```|~~~).*?^\1[^\n]*$', re.M | re.S)
+_COMMENT = re.compile(r'<!--.*?-->', re.S)
+_INLINE_CODE = re.compile(r'(`+)(?!`).+?(?<!`)\1(?!`)', re.S)
+_LINK = re.compile(r'!?\[[^\]]*\]\(\s*<?([^)\s>]+)>?(?:\s+"[^"]*")?\s*\)')
+_SCHEME = re.compile(r'^[a-zA-Z][a-zA-Z0-9+.-]*:')
+
+
+def _prose(text: str) -> str:
+    """The text without fenced code, HTML comments and inline code."""
+    text = _FENCE.sub('', text)
+    text = _COMMENT.sub('', text)
+    return _INLINE_CODE.sub('code', text)
+
+
+def _anchors(page: Path) -> set[str]:
+    """GitHub's heading anchors of a Markdown page (duplicates get -1, -2, ...)."""
+    seen: dict[str, int] = {}
+    anchors = set()
+    for line in _FENCE.sub('', page.read_text(encoding='utf-8')).splitlines():
+        match = re.match(r'^#{1,6}\s+(.*?)\s*#*\s*$', line)
+        if not match:
+            continue
+        slug = re.sub(r'[^\w\- ]', '', match.group(1).lower()).replace(' ', '-')
+        count = seen.get(slug, 0)
+        seen[slug] = count + 1
+        anchors.add(slug if count == 0 else f'{slug}-{count}')
+    return anchors
+
+
+def _links(page: Path) -> list[str]:
+    return _LINK.findall(_prose(page.read_text(encoding='utf-8')))
+
+
+def test_readme_is_a_front_door():
+    lines = (ROOT / 'README.md').read_text(encoding='utf-8').count('\n')
+    assert lines <= README_MAX_LINES, (
+        f'README.md has {lines} lines, more than {README_MAX_LINES}: move the detail to docs/')
+
+
+@pytest.mark.parametrize('page', PAGES, ids=lambda p: str(p.relative_to(ROOT)))
+def test_relative_links_resolve(page):
+    broken = []
+    for target in _links(page):
+        if _SCHEME.match(target):
+            continue
+        path_part, _, fragment = target.partition('#')
+        dest = (page.parent / path_part).resolve() if path_part else page
+        if not dest.exists():
+            broken.append(f'{target}: no such file')
+        elif fragment and dest.suffix == '.md' and fragment not in _anchors(dest):
+            broken.append(f'{target}: no heading with anchor #{fragment} in {dest.name}')
+    assert not broken, f'{page.relative_to(ROOT)}: ' + '; '.join(broken)
+
+
+def test_link_checker_sees_links_and_skips_code(tmp_path):
+    page = tmp_path / 'p.md'
+    page.write_text('# A title: with `code`\n[a](x.md) ![b](img/y.png) [c](https://e.org)\n'
+                    '`[d](not-a-link.md)`\n```\n[e](also-not.md)\n```\n<!-- [f](no.md) -->\n'
+                    '## A title: with `code`\n', encoding='utf-8')
+    assert _links(page) == ['x.md', 'img/y.png', 'https://e.org']
+    assert _anchors(page) == {'a-title-with-code', 'a-title-with-code-1'}
+
+
+def _cited_sections() -> set[tuple[str, str]]:
+    """(file:line, section) for every code comment or docstring that cites architecture.md."""
+    cited = set()
+    for path in sorted([*ROOT.glob('cf_recognition/**/*.py'), *ROOT.glob('cf_sim_bridge/**/*.py'),
+                        *ROOT.glob('test/*.py'), *ROOT.glob('bench/*.py')]):
+        text = path.read_text(encoding='utf-8')
+        # a citation may wrap: join continued comment and docstring lines
+        flat = re.sub(r'\n\s*(?:#:?\s*)?', ' ', text)
+        for match in re.finditer(r'docs/architecture\.md\W{0,4}\(?"([^"]+)"', flat):
+            cited.add((str(path.relative_to(ROOT)), ' '.join(match.group(1).split())))
+    return cited
+
+
+def test_cited_architecture_sections_exist():
+    headings = [h for h in re.findall(r'^#{2,3}\s+(.+?)\s*$',
+                                      (ROOT / 'docs' / 'architecture.md').read_text(
+                                          encoding='utf-8'), re.M)]
+    cited = _cited_sections()
+    assert cited, 'no citation of docs/architecture.md found: the pattern is wrong'
+    missing = sorted(f'{where}: "{name}"' for where, name in cited
+                     if not any(h == name or h.startswith(name + ':') for h in headings))
+    assert not missing, ('sections cited from code are not headings of docs/architecture.md '
+                         '(keep a stub heading with a link): ' + '; '.join(missing))

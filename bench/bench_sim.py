@@ -33,25 +33,75 @@ import numpy as np
 from cf_sim_bridge.record import simulate_to_bag
 from cf_sim_bridge.sim import LwrCornerSim
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from results_page import markdown_table, write_section  # noqa: E402
+
 #: CPU-time real-time factors of the headless runs (sim time / this process's CPU time), per
 #: setting: on a shared machine the wall-clock figure falls with the load, this one much less
 CPU_RATIOS: dict[str, list[float]] = {}
+#: simulated time of each run, per setting (the floor runs the same)
+SIM_S: dict[str, list[float]] = {}
 
 
 def headless_ratio(task: str, seed: int, control_hz: float, fri_model: str | None = None,
-                   label: str = '') -> float:
+                   label: str = '', sample_hz: float = 100.0) -> float:
     t0, c0 = time.perf_counter(), time.process_time()
-    with LwrCornerSim(task, seed, control_hz=control_hz, fri_model=fri_model) as sim:
+    with LwrCornerSim(task, seed, control_hz=control_hz, fri_model=fri_model,
+                      sample_hz=sample_hz) as sim:
         while sim.step_sample() is not None:
             pass
         sim_s = sim.time_s
     CPU_RATIOS.setdefault(label, []).append(sim_s / (time.process_time() - c0))
+    SIM_S.setdefault(label, []).append(sim_s)
     return sim_s / (time.perf_counter() - t0)
 
 
-def bag_ratio(task: str, seed: int) -> float:
+def physics_floor(sim_s: float, control_hz: float = 500.0) -> float:
+    """CPU-time real-time factor of the plain PyBullet loop of the module docstring: the
+    iiwa of pybullet_data (7 joints, fixed base, velocity motors released) and a small cube
+    resting on a plane, stepped at 1 kHz for ``sim_s``; at ``control_hz`` the joint states
+    are read, ``calculateJacobian`` evaluated at the flange and joint PD torques sent."""
+    import pybullet as pb
+    import pybullet_data
+    c0 = time.process_time()
+    c = pb.connect(pb.DIRECT)
+    try:
+        data = pybullet_data.getDataPath()
+        pb.setGravity(0, 0, -9.81, physicsClientId=c)
+        pb.setTimeStep(1e-3, physicsClientId=c)
+        pb.loadURDF(f'{data}/plane.urdf', physicsClientId=c)
+        pb.loadURDF(f'{data}/cube_small.urdf', [0.6, 0.4, 0.025], physicsClientId=c)
+        robot = pb.loadURDF(f'{data}/kuka_iiwa/model.urdf', [0, 0, 0], useFixedBase=True,
+                            physicsClientId=c)
+        joints = list(range(pb.getNumJoints(robot, physicsClientId=c)))
+        q0 = [0.4, 0.8, 0.0, -1.2, 0.0, 0.9, 0.0]
+        for j, qj in zip(joints, q0):
+            pb.resetJointState(robot, j, qj, 0.0, physicsClientId=c)
+        pb.setJointMotorControlArray(robot, joints, pb.VELOCITY_CONTROL, forces=[0.0] * 7,
+                                     physicsClientId=c)
+        zeros = [0.0] * 7
+        per_control = int(round(1000.0 / control_hz))
+        for _ in range(int(round(sim_s * control_hz))):
+            states = pb.getJointStates(robot, joints, physicsClientId=c)
+            q = [s[0] for s in states]
+            pb.calculateJacobian(robot, 6, [0.0, 0.0, 0.0], q, zeros, zeros,
+                                 physicsClientId=c)
+            tau = [300.0 * (a - s[0]) - 20.0 * s[1] for a, s in zip(q0, states)]
+            pb.setJointMotorControlArray(robot, joints, pb.TORQUE_CONTROL, forces=tau,
+                                         physicsClientId=c)
+            for _ in range(per_control):
+                pb.stepSimulation(physicsClientId=c)
+    finally:
+        pb.disconnect(c)
+    return sim_s / (time.process_time() - c0)
+
+
+def bag_ratio(task: str, seed: int, label: str = '') -> float:
+    c0 = time.process_time()
     with tempfile.TemporaryDirectory() as tmp:
-        return simulate_to_bag(task, seed, Path(tmp) / 'run').realtime_factor
+        stats = simulate_to_bag(task, seed, Path(tmp) / 'run')
+    CPU_RATIOS.setdefault(label, []).append(stats.sim_s / (time.process_time() - c0))
+    return stats.realtime_factor
 
 
 def live(seconds: float, task: str) -> dict[str, float]:
@@ -121,6 +171,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--live-s', type=float, default=20.0)
     parser.add_argument('--quick', action='store_true', help="task 'short', 1 run, 5 s live")
     parser.add_argument('--no-live', action='store_true', help='headless figures only')
+    parser.add_argument('--docs', action='store_true',
+                        help='also write the tables into docs/benchmarks.md')
     args = parser.parse_args(argv)
     task, runs, live_s = args.task, args.runs, args.live_s
     if args.quick:
@@ -128,28 +180,44 @@ def main(argv: list[str] | None = None) -> int:
     print(f'headless real-time factor, task {task}, median of {runs} runs (seeds 0..{runs - 1}); '
           f'load average before: {os.getloadavg()[0]:.2f}')
     default, ideal = 'sim, control 500 Hz (ours, default)', 'sim, fri_model ideal (no estimator)'
-    peer = 'sim, control 1 kHz (peer setting)'
+    peer, bag = 'sim, control 1 kHz', 'simulate_to_bag (sim + mcap)'
     configs = [(default, lambda s: headless_ratio(task, s, 500.0, label=default)),
                (ideal, lambda s: headless_ratio(task, s, 500.0, 'ideal', label=ideal)),
                (peer, lambda s: headless_ratio(task, s, 1000.0, label=peer)),
-               ('simulate_to_bag (sim + mcap)', lambda s: bag_ratio(task, s))]
+               (bag, lambda s: bag_ratio(task, s, bag))]
     ratios: dict[str, list[float]] = {label: [] for label, _ in configs}
+    floors: list[float] = []
     for seed in range(runs):
         for label, fn in configs:        # interleaved, so every setting sees the same load
             ratios[label].append(fn(seed))
-    print(f'  {"":38s} {"median":>8s} {"min":>7s} {"max":>7s} {"CPU-time median":>16s}')
-    for label, values in ratios.items():
-        cpu = (f'{statistics.median(CPU_RATIOS[label]):15.1f}x' if label in CPU_RATIOS
-               else f'{"-":>16s}')
-        print(f'  {label:38s} {statistics.median(values):7.1f}x {min(values):6.1f}x '
-              f'{max(values):6.1f}x {cpu}')
-    print('  prototype (peer, docs/architecture.md): 3.3x at 1 kHz control, 4.9x at 500 Hz')
+            if label == default:         # the floor for the same simulated time, beside it
+                floors.append(physics_floor(SIM_S[default][-1]))
     med = statistics.median
+    floor = med(floors)
+    header = ('setting', 'wall median', 'wall min', 'wall max', 'CPU median', 'floor CPU',
+              'CPU / floor')
+    rows = []
+    for label, values in ratios.items():
+        cpu = med(CPU_RATIOS[label]) if label in CPU_RATIOS else None
+        rows.append((label, f'{med(values):.1f}x', f'{min(values):.1f}x', f'{max(values):.1f}x',
+                     f'{cpu:.1f}x' if cpu else '-', f'{floor:.1f}x',
+                     f'{cpu / floor:.2f}' if cpu else '-'))
+    rows.append(('physics floor (PyBullet loop, peer)', '-', '-', '-', f'{floor:.1f}x',
+                 f'{floor:.1f}x', '1.00'))
+    widths = [max(len(str(r[i])) for r in (header, *rows)) for i in range(len(header))]
+    for r in (header, *rows):
+        print('  ' + '  '.join(str(c).ljust(w) if i == 0 else str(c).rjust(w)
+                               for i, (c, w) in enumerate(zip(r, widths))))
     print(f'  joint-torque estimator: {med(ratios[default]) / med(ratios[ideal]):.2f} x the '
           f'speed without it (wall), {med(CPU_RATIOS[default]) / med(CPU_RATIOS[ideal]):.2f} x '
           '(CPU)')
     print(f'  load average after: {os.getloadavg()[0]:.2f}')
+    tables = [f'Headless, task {task}, median of {runs} runs (real-time factors: simulated '
+              'time / wall or CPU time; the floor is the plain PyBullet loop of the same '
+              'simulated time, run beside them).\n\n' + markdown_table(header, rows)]
     if args.no_live:
+        if args.docs:
+            write_section('benchmarks', 'bench-sim', 'Simulator speed', '\n'.join(tables))
         return 0
     print()
     print(f'live lwr_sim node, task {task}, {live_s:.0f} s window, subscriber in another process; '

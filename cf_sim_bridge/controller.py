@@ -22,6 +22,7 @@ import numpy as np
 import pybullet as pb
 
 from cf_recognition.core.features import quaternion_product
+from cf_sim_bridge import small_linalg
 from cf_sim_bridge.scene import FLANGE_AXIS_IN_CUBE, CornerScene
 
 
@@ -61,6 +62,8 @@ class ImpedanceController:
         self._k_rot_cube = g.rotational_stiffness * (eye - uu) + g.flange_rotational_stiffness * uu
         self._d_rot_cube = g.rotational_damping * (eye - uu) + g.flange_rotational_damping * uu
         self._q_posture = np.asarray(q_posture, dtype=float)
+        self._posture = self._q_posture.tolist()
+        self._nullspace_gains = (float(g.nullspace_stiffness), float(g.nullspace_damping))
         self._zeros = [0.0] * len(scene.joints)
         self._refresh_every = int(refresh_every)
         self._calls = 0
@@ -69,6 +72,7 @@ class ImpedanceController:
         self._stiffness[:3, :3] = g.translational_stiffness * eye
         self._damping[:3, :3] = g.translational_damping * eye
         self._projector = np.eye(len(scene.joints))
+        self._eye = np.eye(len(scene.joints))
         self.last_error_m = 0.0
         #: the Jacobian (6, 7) of the cube centre and the joint velocities (7,) of the last call
         #: (the joint-torque FRI model reuses them rather than asking PyBullet again)
@@ -81,16 +85,26 @@ class ImpedanceController:
         self._damping[3:, 3:] = rotation @ self._d_rot_cube @ rotation.T
         # N = I - J^T Lambda J M^-1 with Lambda = (J M^-1 J^T)^-1; M symmetric: J M^-1 = A^T
         mass = np.array(pb.calculateMassMatrix(sc.robot, q, physicsClientId=sc.client))
-        m_inv_jt = np.linalg.solve(mass, jac.T)                              # (7, 6)
-        lam = np.linalg.inv(jac @ m_inv_jt)                                 # (6, 6)
-        self._projector = np.eye(len(q)) - jac.T @ lam @ m_inv_jt.T
+        m_inv_jt = small_linalg.solve(mass, jac.T)                           # (7, 6)
+        lam = small_linalg.inv(jac @ m_inv_jt)                              # (6, 6)
+        self._projector = self._eye - jac.T @ lam @ m_inv_jt.T
 
-    def torques(self, position_d, quaternion_d, position, quaternion, rotation) -> list[float]:
+    @property
+    def refresh_due(self) -> bool:
+        """Whether the next ``torques`` call refreshes the slowly varying parts (and so needs
+        the cube's rotation)."""
+        return self._calls % self._refresh_every == 0
+
+    def torques(self, position_d, quaternion_d, position, quaternion, rotation,
+                q: list[float] | None = None, qd: list[float] | None = None) -> list[float]:
         """Joint torques (N m) for the set-point (position_d (3,) m, quaternion_d (x, y, z, w)),
-        given the cube frame's current pose: position (3,), quaternion (4,), rotation (3, 3)."""
-        sc, g = self.scene, self.gains
+        given the cube frame's current pose: position (3,), quaternion (4,), rotation (3, 3)
+        (only read when ``refresh_due``; may be None otherwise), and the joint positions and
+        velocities as lists (read from PyBullet when not given)."""
+        sc = self.scene
         c, robot = sc.client, sc.robot
-        q, qd = sc.joint_state()
+        if q is None or qd is None:
+            q, qd = sc.joint_state()
         lin, ang = pb.calculateJacobian(robot, sc.cube_link, [0.0, 0.0, 0.0], q, self._zeros,
                                         self._zeros, physicsClientId=c)
         jac = np.array(lin + ang)                                    # (6, 7)
@@ -115,6 +129,9 @@ class ImpedanceController:
         self.last_error_m = math.sqrt(ep0 * ep0 + ep1 * ep1 + ep2 * ep2)
         error = np.array([ep0, ep1, ep2, scale * ex, scale * ey, scale * ez])
         wrench = self._stiffness @ error - self._damping @ twist
-        tau0 = g.nullspace_stiffness * (self._q_posture - q) - g.nullspace_damping * qd_a
-        tau = jac.T @ wrench + self._projector @ tau0
-        return (tau + bias).tolist()
+        # the element-wise parts as floats (the same IEEE operations as numpy's, in the same
+        # order: the torques are identical), the products with numpy
+        kn, dn = self._nullspace_gains
+        tau0 = np.array([kn * (p - a) - dn * b for p, a, b in zip(self._posture, q, qd)])
+        return [a + b + c for a, b, c in zip((jac.T @ wrench).tolist(),
+                                             (self._projector @ tau0).tolist(), bias)]

@@ -94,6 +94,8 @@ from pathlib import Path
 
 import numpy as np
 
+from cf_sim_bridge import small_linalg
+
 #: maximum joint torques of the LBR iiwa 7 R800 (N m), axes 1-7 (data sheet)
 IIWA7_MAX_TORQUE_NM = (176.0, 176.0, 110.0, 110.0, 110.0, 40.0, 40.0)
 GRAVITY_M_S2 = 9.81
@@ -340,26 +342,56 @@ class TorqueFriEstimator:
         self._load_com = np.asarray(m.load_com_error_m, dtype=float)
         self._jacobian = np.zeros((6, 7))
         self._rotation = np.eye(3)
+        # the control steps of the current sample period, not yet filtered (``_flush``)
+        self._wrenches = np.zeros((self._controls, 6))
+        self._jacobians = np.zeros((self._controls, 6, 7))
+        self._qdots = np.zeros((self._controls, 7))
+        self._pending = 0
+        self._dt_s = 0.0
         self.last_damping = 0.0
 
-    def update(self, wrench_world: np.ndarray, jacobian: np.ndarray, qdot, rotation: np.ndarray,
+    def update(self, wrench_world: np.ndarray, jacobian: np.ndarray, qdot, rotation,
                dt_s: float) -> None:
+        """Record one control step; the arithmetic is done for the whole sample period at once
+        in ``measure`` (the filtered torques are only read there). ``rotation`` (3, 3) may be
+        None when ``measure`` is given the rotation."""
+        k = self._pending
+        if k >= self._controls:
+            self._flush()
+            k = 0
+        self._wrenches[k] = wrench_world
+        self._jacobians[k] = jacobian
+        self._qdots[k] = qdot
+        self._pending = k + 1
+        self._dt_s = dt_s
+        self._jacobian = jacobian
+        if rotation is not None:
+            self._rotation = rotation
+
+    def _flush(self) -> None:
+        """The pending control steps' torque estimates through the low-pass filter."""
+        k = self._pending
+        if k == 0:
+            return
         m = self.model
+        # the terms that change within a sample: contact + hand, friction, noise. The offsets
+        # and the load error change slowly (per sample): added at the sample, after the filter
+        # (a first-order low-pass passes a constant unchanged). The noise of a sample period is
+        # drawn at its first step.
         if self._noise_k >= self._controls:
             self._noise = m.torque_noise_nm * self.rng.standard_normal((self._controls, 7))
             self._noise_k = 0
-        # the terms that change within a sample: contact + hand, friction, noise. The offsets
-        # and the load error change slowly (per sample): added at the sample, after the filter
-        # (a first-order low-pass passes a constant unchanged)
-        qd = qdot
-        tau = jacobian.T @ wrench_world
+        qd = self._qdots[:k]
+        tau = np.einsum('kji,kj->ki', self._jacobians[:k], self._wrenches[:k])
         tau += self._coulomb * np.tanh(qd * self._inv_band) + self._viscous * qd
-        tau += self._noise[self._noise_k]
-        self._noise_k += 1
+        tau += self._noise[self._noise_k:self._noise_k + k]
+        self._noise_k += k
+        dt_s = self._dt_s
         alpha = dt_s / (m.lowpass_time_constant_s + dt_s)
-        self._filtered += alpha * (tau - self._filtered)
-        self._jacobian = jacobian
-        self._rotation = rotation
+        filtered = self._filtered
+        for row in tau:
+            filtered += alpha * (row - filtered)
+        self._pending = 0
 
     def load_wrench(self, rotation: np.ndarray) -> np.ndarray:
         """The misidentified load's gravity wrench at the TCP (6,), world frame, for the tool's
@@ -373,7 +405,7 @@ class TorqueFriEstimator:
     def pseudo_inverse(self, jacobian: np.ndarray) -> np.ndarray:
         """(J^T)^+ (6, 7), damped near a singularity; sets ``last_damping`` (lambda)."""
         m = self.model
-        u, s, vt = np.linalg.svd(jacobian, full_matrices=False)        # J = U S V^T, (6,6,7)
+        u, s, vt = small_linalg.svd(jacobian)                          # J = U S V^T, (6,6,7)
         s_min = float(s[-1])
         lam2 = 0.0
         if s_min < m.singular_threshold:
@@ -382,7 +414,12 @@ class TorqueFriEstimator:
         # J^T = V S U^T, its damped inverse U diag(s / (s^2 + lam2)) V^T
         return (u * (s / (s * s + lam2))) @ vt
 
-    def measure(self, q, dt_s: float):
+    def measure(self, q, dt_s: float, rotation: np.ndarray | None = None):
+        """The sample (see the class docstring); ``rotation`` (3, 3) is the cube's true
+        rotation now (default: the one of the last ``update``)."""
+        self._flush()
+        if rotation is not None:
+            self._rotation = rotation
         m, rng = self.model, self.rng
         a = dt_s / m.offset_time_constant_s
         self._offset += (-a * self._offset

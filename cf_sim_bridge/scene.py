@@ -187,6 +187,7 @@ class CornerScene:
         pb.setJointMotorControlArray(self.robot, self.joints, pb.VELOCITY_CONTROL,
                                      forces=[0.0] * N_ARM_JOINTS, physicsClientId=c)
         self.slabs = self._build_corner()
+        self._slab_index = {body: k for k, body in enumerate(self.slabs)}
 
     @property
     def plane_normals(self) -> np.ndarray:
@@ -231,6 +232,15 @@ class CornerScene:
         states = pb.getJointStates(self.robot, self.joints, physicsClientId=self.client)
         return [s[0] for s in states], [s[1] for s in states]
 
+    def state(self) -> tuple[tuple, tuple, list[float], list[float]]:
+        """Cube (tool) frame position and quaternion (as ``cube_pose``) and the joint positions
+        and velocities (as ``joint_state``), read together after a step."""
+        c = self.client
+        st = pb.getLinkState(self.robot, self.cube_link, computeForwardKinematics=1,
+                             physicsClientId=c)
+        states = pb.getJointStates(self.robot, self.joints, physicsClientId=c)
+        return st[4], st[5], [s[0] for s in states], [s[1] for s in states]
+
     def cube_pose(self) -> tuple[tuple, tuple]:
         """Cube (tool) frame: position (3,) in m and quaternion (x, y, z, w) in the world."""
         st = pb.getLinkState(self.robot, self.cube_link, computeForwardKinematics=1,
@@ -247,16 +257,26 @@ class CornerScene:
         contact point with a positive normal force or at most TOUCH_DISTANCE_M apart;
         arm_contact: whether any arm link other than the cube touches a slab).
         """
-        c = self.client
         if centre is None:
             centre = self.cube_pose()[0]
         cx, cy, cz = centre
         fx = fy = fz = tx = ty = tz = 0.0
         in_contact = [False, False, False]
         arm_contact = False
-        for k, slab in enumerate(self.slabs):
-            for pt in pb.getContactPoints(self.robot, slab, physicsClientId=c):
-                if pt[3] != self.cube_link:
+        # one query for the robot's contacts with anything; summed per slab in slab order
+        points = pb.getContactPoints(self.robot, physicsClientId=self.client)
+        if not points:
+            return np.zeros(6), in_contact, arm_contact
+        slab_index = self._slab_index
+        per_slab: list[list] = [[], [], []]
+        for pt in points:
+            k = slab_index.get(pt[2])
+            if k is not None:
+                per_slab[k].append(pt)
+        cube = self.cube_link
+        for k in range(3):
+            for pt in per_slab[k]:
+                if pt[3] != cube:
                     arm_contact = arm_contact or pt[9] > 0.0
                     continue
                 fn = pt[9]

@@ -166,6 +166,8 @@ class LwrCornerSim:
         else:
             self.fri = FriEstimator(fri, noise_rng)
         self._true_wrench_tool = np.zeros(6)
+        self._contact_force = np.zeros(3)
+        self._wrench_world = np.zeros(6)
         self.stats = SimStats()
         n_settle = int(round(settle_s / self._control_dt_s))
         self.guidance = OperatorGuidance(
@@ -230,11 +232,23 @@ class LwrCornerSim:
         return q
 
     def _read_pose(self) -> None:
-        # the cube pose after the last physics step: used by the contact wrench, the FRI
-        # model, the labeller and the controller's next torques (nothing moves in between)
-        self._position, self._quaternion = self.scene.cube_pose()
-        self._rotation = matrix_from_quaternion(self._quaternion)
-        self._rotation_rows = self._rotation.tolist()
+        # the cube pose and joint state after the last physics step: used by the contact
+        # wrench, the FRI model, the labeller and the controller's next torques (nothing moves
+        # in between); the rotation matrix is made when asked for (``_rotation``)
+        self._position, self._quaternion, self._q, self._qd = self.scene.state()
+        self._rotation_cache = None
+
+    @property
+    def _rotation(self) -> np.ndarray:
+        """The cube's rotation matrix (3, 3) now, from its quaternion (made once per step)."""
+        r = self._rotation_cache
+        if r is None:
+            r = self._rotation_cache = matrix_from_quaternion(self._quaternion)
+        return r
+
+    @property
+    def _rotation_rows(self) -> list[list[float]]:
+        return self._rotation.tolist()
 
     def _control_step(self, position_d, quaternion_d, force_set_n=(0.0, 0.0, 0.0),
                       filter_wrench: bool = True) -> None:
@@ -244,8 +258,9 @@ class LwrCornerSim:
             world_p, world_q = self._to_world(position_d, quaternion_d)
         else:
             world_p, world_q = position_d, quaternion_d
-        tau = self.controller.torques(world_p, world_q, self._position, self._quaternion,
-                                      self._rotation)
+        ctl = self.controller
+        tau = ctl.torques(world_p, world_q, self._position, self._quaternion,
+                          self._rotation if ctl.refresh_due else None, self._q, self._qd)
         guide = self.guidance
         if guide.enabled:
             velocity, angular_velocity = self._setpoint_rates(position_d, quaternion_d)
@@ -279,20 +294,21 @@ class LwrCornerSim:
         wrench_world, self._in_contact, arm = sc.contact_wrench(self._position)
         self._arm_contact = self._arm_contact or arm
         if filter_wrench:
-            self._true_force_n = math.sqrt(float(wrench_world[:3] @ wrench_world[:3]))
+            # the contact force of this step; its magnitude and the tool-frame wrench are
+            # made once per sample, from the last step's (``_finish_sample``)
+            self._contact_force = wrench_world[:3].copy()
             if guide.enabled:
                 # the FRI estimates the net external wrench: contact plus the operator's hand
                 wrench_world[:3] += force
                 wrench_world[3:] += torque
-            # force and torque into the tool frame at once: R^T [f t]
-            wrench_tool = (self._rotation.T @ wrench_world.reshape(2, 3).T).T.ravel()
-            self._true_wrench_tool = wrench_tool
+            self._wrench_world = wrench_world
             if self.fri_model == 'torque':
-                ctl = self.controller
-                self.fri.update(wrench_world, ctl.last_jacobian, ctl.last_qdot, self._rotation,
+                self.fri.update(wrench_world, ctl.last_jacobian, ctl.last_qdot, None,
                                 self._control_dt_s)
             else:
-                self.fri.update(wrench_tool, self._control_dt_s)
+                # force and torque into the tool frame at once: R^T [f t]
+                self.fri.update((self._rotation.T @ wrench_world.reshape(2, 3).T).T.ravel(),
+                                self._control_dt_s)
 
     def _setpoint_rates(self, position_d, quaternion_d) -> tuple[tuple, tuple]:
         """The set-point's velocity (3,) m/s and angular velocity (3,) rad/s (world frame), from
@@ -315,22 +331,31 @@ class LwrCornerSim:
             return None
         self._arm_contact = False
         dt = self._control_dt_s
+        setpoint = self.plan.setpoint
         for _ in range(self._controls_per_sample):
-            pos_d, quat_d, seg = self.plan.setpoint(self.time_s)
+            pos_d, quat_d, seg = setpoint(self.time_s)
             self._control_step(pos_d, quat_d, seg.force_n)
             self.time_s += dt
         self._k += 1
-        position, quaternion, rot = self._position, self._quaternion, self._rotation
-        vertices = cube_vertices(position, rot, self.config.cube_side_m)
-        label = label_contact_formation(vertices, self._planes_points, self._plane_normals,
-                                        self._in_contact, VERTEX_TOLERANCE_M)
+        f = self._contact_force
+        self._true_force_n = math.sqrt(float(f @ f))
+        rot = self._rotation
+        wrench_world = self._wrench_world
+        # force and torque into the tool frame at once: R^T [f t]
+        self._true_wrench_tool = (rot.T @ wrench_world.reshape(2, 3).T).T.ravel()
+        if any(self._in_contact):
+            vertices = cube_vertices(self._position, rot, self.config.cube_side_m)
+            label = label_contact_formation(vertices, self._planes_points, self._plane_normals,
+                                            self._in_contact, VERTEX_TOLERANCE_M)
+        else:
+            label = 'fs'     # no plane in contact: no vertex counts (labeller.vertex_counts)
         dt_s = self.sample_period_ns * 1e-9
         if self.fri_model == 'torque':
             wrench, position_meas, quaternion_meas, valid = self.fri.measure(
-                self.scene.joint_state()[0], dt_s)
+                self._q, dt_s, rot)
         else:
-            wrench, position_meas, quaternion_meas = self.fri.measure(position, quaternion, rot,
-                                                                      dt_s)
+            wrench, position_meas, quaternion_meas = self.fri.measure(
+                self._position, self._quaternion, rot, dt_s)
             valid = bool(np.isfinite(wrench).all())
         st = self.stats
         st.dropped_wrench_samples += int(not valid)

@@ -81,13 +81,15 @@ class ImpedanceController:
 
     def _refresh(self, q, jac: np.ndarray, rotation: np.ndarray) -> None:
         sc = self.scene
-        self._stiffness[3:, 3:] = rotation @ self._k_rot_cube @ rotation.T
-        self._damping[3:, 3:] = rotation @ self._d_rot_cube @ rotation.T
+        # ndarray.dot: the same BLAS calls as the @ operator (identical results), without the
+        # ufunc dispatch, on this per-step path
+        self._stiffness[3:, 3:] = rotation.dot(self._k_rot_cube).dot(rotation.T)
+        self._damping[3:, 3:] = rotation.dot(self._d_rot_cube).dot(rotation.T)
         # N = I - J^T Lambda J M^-1 with Lambda = (J M^-1 J^T)^-1; M symmetric: J M^-1 = A^T
         mass = np.array(pb.calculateMassMatrix(sc.robot, q, physicsClientId=sc.client))
         m_inv_jt = small_linalg.solve(mass, jac.T)                           # (7, 6)
-        lam = small_linalg.inv(jac @ m_inv_jt)                              # (6, 6)
-        self._projector = self._eye - jac.T @ lam @ m_inv_jt.T
+        lam = small_linalg.inv(jac.dot(m_inv_jt))                           # (6, 6)
+        self._projector = self._eye - jac.T.dot(lam).dot(m_inv_jt.T)
 
     @property
     def refresh_due(self) -> bool:
@@ -114,7 +116,7 @@ class ImpedanceController:
         bias = pb.calculateInverseDynamics(robot, q, qd, self._zeros, physicsClientId=c)
         qd_a = np.array(qd)
         self.last_jacobian, self.last_qdot = jac, qd_a
-        twist = jac @ qd_a                                           # (6,) v, w in world
+        twist = jac.dot(qd_a)                                        # (6,) v, w in world
 
         # rotation error e_R = rotation vector of R_d R^T, from q_d * q^-1 (world frame)
         ex, ey, ez, ew = quaternion_product(
@@ -128,10 +130,10 @@ class ImpedanceController:
         ep2 = position_d[2] - position[2]
         self.last_error_m = math.sqrt(ep0 * ep0 + ep1 * ep1 + ep2 * ep2)
         error = np.array([ep0, ep1, ep2, scale * ex, scale * ey, scale * ez])
-        wrench = self._stiffness @ error - self._damping @ twist
+        wrench = self._stiffness.dot(error) - self._damping.dot(twist)
         # the element-wise parts as floats (the same IEEE operations as numpy's, in the same
         # order: the torques are identical), the products with numpy
         kn, dn = self._nullspace_gains
         tau0 = np.array([kn * (p - a) - dn * b for p, a, b in zip(self._posture, q, qd)])
-        return [a + b + c for a, b, c in zip((jac.T @ wrench).tolist(),
-                                             (self._projector @ tau0).tolist(), bias)]
+        return [a + b + c for a, b, c in zip(jac.T.dot(wrench).tolist(),
+                                             self._projector.dot(tau0).tolist(), bias)]

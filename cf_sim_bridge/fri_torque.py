@@ -276,6 +276,9 @@ class Kinematics:
                 segments.append(pending)
                 pending = np.eye(4)
         self._segments = np.array(segments).reshape(-1, 4, 4)          # (n, 4, 4)
+        self._columns_0 = self._segments[:, :, 0].copy()
+        self._columns_1 = self._segments[:, :, 1].copy()
+        self._turned = self._segments.copy()           # columns 0 and 1 rewritten per call
         self._tail = pending
         n_revolute = len(segments)
         self.joint_offset_rad = (joint_offset_rad * rng.standard_normal(n_revolute)
@@ -285,15 +288,14 @@ class Kinematics:
         """Position (3,) and rotation (3, 3) of the last link of the chain for angles q (n,)."""
         q = np.asarray(q, dtype=float) + self.joint_offset_rad
         c, s = np.cos(q)[:, None], np.sin(q)[:, None]
-        a = self._segments
-        # A_i Rz(q_i) for every joint at once: the first two columns turn
-        m = a.copy()
-        m[:, :, 0] = c * a[:, :, 0] + s * a[:, :, 1]
-        m[:, :, 1] = c * a[:, :, 1] - s * a[:, :, 0]
+        a0, a1, m = self._columns_0, self._columns_1, self._turned
+        # A_i Rz(q_i) for every joint at once: the first two columns turn, the others are A_i's
+        m[:, :, 0] = c * a0 + s * a1
+        m[:, :, 1] = c * a1 - s * a0
         t = m[0]
         for k in range(1, m.shape[0]):
-            t = t @ m[k]
-        t = t @ self._tail
+            t = t.dot(m[k])
+        t = t.dot(self._tail)
         return t[:3, 3].copy(), t[:3, :3].copy()
 
 
@@ -343,34 +345,44 @@ class TorqueFriEstimator:
         self._jacobian = np.zeros((6, 7))
         self._rotation = np.eye(3)
         # the control steps of the current sample period, not yet filtered (``_flush``)
-        self._wrenches = np.zeros((self._controls, 6))
-        self._jacobians = np.zeros((self._controls, 6, 7))
-        self._qdots = np.zeros((self._controls, 7))
-        self._pending = 0
+        self._wrenches: list[np.ndarray] = []
+        self._jacobians: list[np.ndarray] = []
+        self._qdots: list[np.ndarray] = []
         self._dt_s = 0.0
+        self._weights: dict[tuple[int, float], tuple[float, np.ndarray]] = {}
+        gx, gy, gz = self._load_weight.tolist()
+        self._load_weight_xyz = (gx, gy, gz)
+        self._load_force_xyz = tuple(self._load_force.tolist())
         self.last_damping = 0.0
 
     def update(self, wrench_world: np.ndarray, jacobian: np.ndarray, qdot, rotation,
                dt_s: float) -> None:
-        """Record one control step; the arithmetic is done for the whole sample period at once
-        in ``measure`` (the filtered torques are only read there). ``rotation`` (3, 3) may be
-        None when ``measure`` is given the rotation."""
-        k = self._pending
-        if k >= self._controls:
+        """Record one control step (the arrays are kept, not copied: pass fresh ones); the
+        arithmetic is done for the whole sample period at once in ``measure`` (the filtered
+        torques are only read there). ``rotation`` (3, 3) may be None when ``measure`` is
+        given the rotation."""
+        if len(self._wrenches) >= self._controls or (self._wrenches and dt_s != self._dt_s):
             self._flush()
-            k = 0
-        self._wrenches[k] = wrench_world
-        self._jacobians[k] = jacobian
-        self._qdots[k] = qdot
-        self._pending = k + 1
+        self._wrenches.append(wrench_world)
+        self._jacobians.append(jacobian)
+        self._qdots.append(qdot)
         self._dt_s = dt_s
         self._jacobian = jacobian
         if rotation is not None:
             self._rotation = rotation
 
+    def _filter_weights(self, k: int, dt_s: float) -> tuple[float, np.ndarray]:
+        """The first-order low-pass over k steps in closed form: f_k = d f_0 + w @ tau (k,)."""
+        key = (k, dt_s)
+        if key not in self._weights:
+            alpha = dt_s / (self.model.lowpass_time_constant_s + dt_s)
+            self._weights[key] = ((1.0 - alpha) ** k,
+                                  alpha * (1.0 - alpha) ** np.arange(k - 1, -1, -1))
+        return self._weights[key]
+
     def _flush(self) -> None:
         """The pending control steps' torque estimates through the low-pass filter."""
-        k = self._pending
+        k = len(self._wrenches)
         if k == 0:
             return
         m = self.model
@@ -381,24 +393,23 @@ class TorqueFriEstimator:
         if self._noise_k >= self._controls:
             self._noise = m.torque_noise_nm * self.rng.standard_normal((self._controls, 7))
             self._noise_k = 0
-        qd = self._qdots[:k]
-        tau = np.einsum('kji,kj->ki', self._jacobians[:k], self._wrenches[:k])
+        qd = np.array(self._qdots)
+        tau = np.einsum('kji,kj->ki', np.array(self._jacobians), np.array(self._wrenches))
         tau += self._coulomb * np.tanh(qd * self._inv_band) + self._viscous * qd
         tau += self._noise[self._noise_k:self._noise_k + k]
         self._noise_k += k
-        dt_s = self._dt_s
-        alpha = dt_s / (m.lowpass_time_constant_s + dt_s)
-        filtered = self._filtered
-        for row in tau:
-            filtered += alpha * (row - filtered)
-        self._pending = 0
+        decay, weights = self._filter_weights(k, self._dt_s)
+        self._filtered = decay * self._filtered + weights.dot(tau)
+        self._wrenches.clear()
+        self._jacobians.clear()
+        self._qdots.clear()
 
     def load_wrench(self, rotation: np.ndarray) -> np.ndarray:
         """The misidentified load's gravity wrench at the TCP (6,), world frame, for the tool's
         true rotation (3, 3): actual minus modelled, force -dm g, torque -(R c_err) x (m + dm) g."""
-        lx, ly, lz = (rotation @ self._load_com).tolist()
-        gx, gy, gz = self._load_weight.tolist()
-        fx, fy, fz = self._load_force.tolist()
+        lx, ly, lz = rotation.dot(self._load_com).tolist()
+        gx, gy, gz = self._load_weight_xyz
+        fx, fy, fz = self._load_force_xyz
         return np.array([fx, fy, fz, -(ly * gz - lz * gy), -(lz * gx - lx * gz),
                          -(lx * gy - ly * gx)])
 
@@ -412,7 +423,7 @@ class TorqueFriEstimator:
             lam2 = m.damping_max ** 2 * (1.0 - (s_min / m.singular_threshold) ** 2)
         self.last_damping = math.sqrt(lam2)
         # J^T = V S U^T, its damped inverse U diag(s / (s^2 + lam2)) V^T
-        return (u * (s / (s * s + lam2))) @ vt
+        return (u * (s / (s * s + lam2))).dot(vt)
 
     def measure(self, q, dt_s: float, rotation: np.ndarray | None = None):
         """The sample (see the class docstring); ``rotation`` (3, 3) is the cube's true
@@ -425,14 +436,14 @@ class TorqueFriEstimator:
         self._offset += (-a * self._offset
                          + math.sqrt(2.0 * a) * self._offset_std * rng.standard_normal(7))
         jac = self._jacobian
-        tau = self._filtered + self._offset + jac.T @ self.load_wrench(self._rotation)
-        wrench_world = self.pseudo_inverse(jac) @ tau
+        tau = self._filtered + self._offset + jac.T.dot(self.load_wrench(self._rotation))
+        wrench_world = self.pseudo_inverse(jac).dot(tau)
         q_meas = np.asarray(q, dtype=float) + m.encoder_noise_rad * rng.standard_normal(7)
         if m.encoder_resolution_rad > 0.0:
             res = m.encoder_resolution_rad
             q_meas = np.round(q_meas / res) * res
         position, rot = self.kinematics.tool_pose(q_meas)
-        wrench = (rot.T @ wrench_world.reshape(2, 3).T).T.ravel()
+        wrench = wrench_world.reshape(2, 3).dot(rot).ravel()      # [R^T f, R^T t]
         valid = bool(np.isfinite(wrench).all())
         return wrench, position, quaternion_from_rotation(rot), valid
 

@@ -57,6 +57,35 @@ def vertex_counts(vertices, plane_points, plane_normals, in_contact,
     return np.where(np.asarray(in_contact, dtype=bool), counts, 0)
 
 
+def cube_vertex_counts(center_m, rotation, side_m: float, plane_points, plane_normals,
+                       in_contact, tol_m: float = VERTEX_TOLERANCE_M) -> list[int]:
+    """``vertex_counts`` of a cube (centre (3,), rotation (3, 3), side) without making its
+    vertices: per plane in contact, a vertex s (signs (3,)) is at signed distance
+    n . (c - p) + (side / 2) s . (R^T n), eight sums of one offset and three terms; planes
+    not in contact cost nothing. Plain floats, for the per-sample path."""
+    counts = [0] * len(in_contact)
+    h = 0.5 * side_m
+    cx, cy, cz = (float(v) for v in center_m)
+    r = np.asarray(rotation, dtype=float).tolist()
+    for k, touching in enumerate(in_contact):
+        if not touching:
+            continue
+        nx, ny, nz = (float(v) for v in plane_normals[k])
+        px, py, pz = (float(v) for v in plane_points[k])
+        d0 = nx * (cx - px) + ny * (cy - py) + nz * (cz - pz)
+        # (R^T n)_j = sum_i R_ij n_i, times half the side
+        a0 = h * (r[0][0] * nx + r[1][0] * ny + r[2][0] * nz)
+        a1 = h * (r[0][1] * nx + r[1][1] * ny + r[2][1] * nz)
+        a2 = h * (r[0][2] * nx + r[1][2] * ny + r[2][2] * nz)
+        n = 0
+        for s0 in (-a0, a0):
+            for s1 in (-a1, a1):
+                base = d0 + s0 + s1
+                n += (base - a2 < tol_m) + (base + a2 < tol_m)
+        counts[k] = n
+    return counts
+
+
 def label_from_counts(counts) -> str:
     """The CF named by per-plane touching-vertex counts (any order of planes)."""
     touching = sorted(int(n) for n in counts if n > 0)

@@ -46,7 +46,7 @@ from cf_sim_bridge.controller import ImpedanceController, ImpedanceGains
 from cf_sim_bridge.fri import FriEstimator, FriNoiseModel
 from cf_sim_bridge.fri_torque import FRI_MODELS, TorqueFriEstimator, TorqueFriModel, urdf_chain
 from cf_sim_bridge.guidance import OperatorGuidance
-from cf_sim_bridge.labeller import VERTEX_TOLERANCE_M, cube_vertices, label_contact_formation
+from cf_sim_bridge.labeller import VERTEX_TOLERANCE_M, cube_vertex_counts, label_from_counts
 from cf_sim_bridge.scene import (
     PLANE_NORMALS,
     CornerScene,
@@ -157,6 +157,8 @@ class LwrCornerSim:
         self.scene = CornerScene(self.config)
         self._planes_points = np.tile(np.asarray(self.config.corner_m), (3, 1))
         self._plane_normals = self.scene.plane_normals if self._moved else PLANE_NORMALS
+        self._planes_rows = self._planes_points.tolist()
+        self._normal_rows = np.asarray(self._plane_normals, dtype=float).tolist()
         q0 = self._initial_joints()
         self.controller = ImpedanceController(self.scene, self.gains, q0)
         self.fri_model, fri = self._fri_parameters(fri_model, fri)
@@ -166,7 +168,7 @@ class LwrCornerSim:
         else:
             self.fri = FriEstimator(fri, noise_rng)
         self._true_wrench_tool = np.zeros(6)
-        self._contact_force = np.zeros(3)
+        self._contact_wrench = np.zeros(6)
         self._wrench_world = np.zeros(6)
         self.stats = SimStats()
         n_settle = int(round(settle_s / self._control_dt_s))
@@ -294,20 +296,19 @@ class LwrCornerSim:
         wrench_world, self._in_contact, arm = sc.contact_wrench(self._position)
         self._arm_contact = self._arm_contact or arm
         if filter_wrench:
-            # the contact force of this step; its magnitude and the tool-frame wrench are
-            # made once per sample, from the last step's (``_finish_sample``)
-            self._contact_force = wrench_world[:3].copy()
+            # this step's contact wrench; its force's magnitude and the tool-frame net wrench
+            # are made once per sample, from the last step's (``step_sample``)
+            self._contact_wrench = wrench_world
             if guide.enabled:
                 # the FRI estimates the net external wrench: contact plus the operator's hand
-                wrench_world[:3] += force
-                wrench_world[3:] += torque
+                wrench_world = wrench_world + np.array(force + torque)
             self._wrench_world = wrench_world
             if self.fri_model == 'torque':
                 self.fri.update(wrench_world, ctl.last_jacobian, ctl.last_qdot, None,
                                 self._control_dt_s)
             else:
-                # force and torque into the tool frame at once: R^T [f t]
-                self.fri.update((self._rotation.T @ wrench_world.reshape(2, 3).T).T.ravel(),
+                # force and torque into the tool frame at once: [R^T f, R^T t]
+                self.fri.update(wrench_world.reshape(2, 3).dot(self._rotation).ravel(),
                                 self._control_dt_s)
 
     def _setpoint_rates(self, position_d, quaternion_d) -> tuple[tuple, tuple]:
@@ -337,18 +338,15 @@ class LwrCornerSim:
             self._control_step(pos_d, quat_d, seg.force_n)
             self.time_s += dt
         self._k += 1
-        f = self._contact_force
+        f = self._contact_wrench[:3]
         self._true_force_n = math.sqrt(float(f @ f))
         rot = self._rotation
         wrench_world = self._wrench_world
-        # force and torque into the tool frame at once: R^T [f t]
-        self._true_wrench_tool = (rot.T @ wrench_world.reshape(2, 3).T).T.ravel()
-        if any(self._in_contact):
-            vertices = cube_vertices(self._position, rot, self.config.cube_side_m)
-            label = label_contact_formation(vertices, self._planes_points, self._plane_normals,
-                                            self._in_contact, VERTEX_TOLERANCE_M)
-        else:
-            label = 'fs'     # no plane in contact: no vertex counts (labeller.vertex_counts)
+        # force and torque into the tool frame at once: [R^T f, R^T t] (a new array)
+        self._true_wrench_tool = wrench_world.reshape(2, 3).dot(rot).ravel()
+        label = label_from_counts(cube_vertex_counts(
+            self._position, rot, self.config.cube_side_m, self._planes_rows, self._normal_rows,
+            self._in_contact, VERTEX_TOLERANCE_M))
         dt_s = self.sample_period_ns * 1e-9
         if self.fri_model == 'torque':
             wrench, position_meas, quaternion_meas, valid = self.fri.measure(
@@ -364,8 +362,7 @@ class LwrCornerSim:
         st.max_true_force_n = max(st.max_true_force_n, self._true_force_n)
         st.label_counts[label] = st.label_counts.get(label, 0) + 1
         return FriSample(self._start_stamp_ns + self._k * self.sample_period_ns, wrench,
-                         position_meas, quaternion_meas, label, self._true_wrench_tool.copy(),
-                         valid)
+                         position_meas, quaternion_meas, label, self._true_wrench_tool, valid)
 
     @property
     def true_force_n(self) -> float:

@@ -18,16 +18,27 @@ sample and publishes, in this order, what is due at that sample
 ``fri/wrench`` (pose, label and true wrench still go out): it is counted, warned about
 (throttled) and reported as ``wrench_dropped`` in the diagnostics.
 
-With the defaults (100/100 Hz, ``independent_stamps`` false) this is the FRI: every tick
-publishes all three, and wrench and pose carry one header stamp, the node's clock when the
-tick publishes. Other rates model a wrist F/T sensor and a pose from joint states
-(``wrench_rate_hz`` 1000, ``pose_rate_hz`` 250, say); ``independent_stamps`` puts each stream
-on its own clock (``wrench_stamp_offset_s``, ``pose_stamp_offset_s``, per-message
-``stamp_jitter_s`` up to 1 ms). The label goes with every wrench. All topic
-names are relative (a namespace moves them). Every ``diagnostics_period_s`` the node publishes
-``/diagnostics`` (diagnostic_msgs/DiagnosticArray) with the achieved rate and the tick-interval
-jitter (p50/p99 of |interval - period|) over that period, sample count and the current CF.
-Starting the next run of a looped task (loading the scene) delays one tick by about 0.1 s.
+With the defaults (100/100 Hz, ``independent_stamps`` false) this is the FRI: every sample
+publishes all three, and wrench and pose carry one header stamp.
+
+Stamps and schedule. Each run is anchored at its first sample: sample k is stamped with the
+node's clock at the anchor plus its simulated time (k sample periods), and is due on the
+monotonic clock at the anchor plus k timer periods. A tick publishes the samples due by then:
+one normally, the ones a late tick missed (at most ``MAX_BURST``), none if the timer fired
+early. A machine too slow for the rate falls behind: its samples keep their stamps on the
+simulated time grid (a wall-clock gap is never passed off as samples), and ``/diagnostics``
+warns with the achieved rate and how far the samples lag their schedule (``behind_s``).
+
+Other rates model a wrist F/T sensor and a pose from joint states (``wrench_rate_hz`` 1000,
+``pose_rate_hz`` 250, say); ``independent_stamps`` puts each stream on its own clock
+(``wrench_stamp_offset_s``, ``pose_stamp_offset_s``, per-message ``stamp_jitter_s`` up to
+1 ms). The label goes with every wrench. All topic names are relative (a namespace moves
+them). Every ``diagnostics_period_s`` the node publishes
+``/diagnostics`` (diagnostic_msgs/DiagnosticArray) with the achieved rate (samples per second
+of the clock), the nominal one, ``behind_s``, the tick-interval jitter (p50/p99 of |interval -
+period|) over that period, sample count and the current CF.
+Starting the next run of a looped task (loading the scene) is a gap between two runs; the
+next run's schedule starts after it.
 At the end of the task it either starts the next run
 (``end_of_task: loop``, seed + 1 each time, like one more demonstration) or stops publishing
 (``stop``).
@@ -76,6 +87,12 @@ from cf_sim_bridge.tasks import MOTIONS, load_task
 NODE_NAME = 'lwr_sim'
 TRUE_WRENCH_TOPIC = 'sim/true_wrench'
 END_OF_TASK_CHOICES = ('loop', 'stop')
+#: the most samples one timer tick runs to catch up with its schedule after a late tick
+MAX_BURST = 5
+#: the achieved rate may fall this far below the nominal one before the status warns
+RATE_TOLERANCE = 0.01
+#: ... and the samples may lag their schedule by this much (s)
+MAX_BEHIND_S = 0.05
 
 
 
@@ -193,6 +210,11 @@ class LwrSimNode(Node):
                                     np.random.default_rng([settings['seed'], STAMP_STREAM]))
         period_s = 1.0 / (self._streams.base_rate_hz * settings['realtime_factor'])
         self._period_s = period_s
+        # the current run's schedule (``_anchor``): its start on the monotonic clock, the
+        # stamp of its sample 0 minus one sample period, the samples it has published
+        self._origin_s: float | None = None
+        self._origin_ns = 0
+        self._run_samples = 0
         self._waiting_since_s: float | None = (time.monotonic()
                                               if settings['wait_for_subscribers'] > 0 else None)
         self._timer = self.create_timer(period_s, self._tick)
@@ -255,6 +277,31 @@ class LwrSimNode(Node):
         if self._last_tick_s is not None:
             self._intervals_s.append(now_s - self._last_tick_s)
         self._last_tick_s = now_s
+        if self._origin_s is None:
+            self._anchor(now_s)
+        # the samples the schedule asks for by now: normally one; after a late tick the ones
+        # it missed (at most MAX_BURST at once); none when the timer fired early
+        due = int(round((now_s - self._origin_s) / self._period_s)) + 1 - self._run_samples
+        for _ in range(min(due, MAX_BURST)):
+            if not self._step_and_publish() or self.finished:
+                return
+
+    def _anchor(self, now_s: float) -> None:
+        """Start a run's schedule now: its sample k (0, 1, ...) is due at now + k periods and
+        stamped now + its simulated time (the nominal grid, whenever it is published)."""
+        self._origin_s = now_s
+        self._origin_ns = self.get_clock().now().nanoseconds - self.sim.sample_period_ns
+        self._run_samples = 0
+
+    def behind_s(self, now_s: float | None = None) -> float:
+        """How far the published samples lag their schedule (s; 0 when on time)."""
+        if self._origin_s is None:
+            return 0.0
+        now_s = time.monotonic() if now_s is None else now_s
+        return max(0.0, now_s - self._origin_s - (self._run_samples - 1) * self._period_s)
+
+    def _step_and_publish(self) -> bool:
+        """Step the simulator by one sample and publish what is due; False once stopped."""
         sample = self.sim.step_sample()
         if sample is None:
             self.sim.close()
@@ -262,20 +309,25 @@ class LwrSimNode(Node):
                 self.finished = True
                 self._timer.cancel()
                 self.get_logger().info(f'task over after {self.samples} samples: stopped')
-                return
+                return False
             self.run_index += 1
             self.sim = self._new_sim()
             if self.sim.fixture != self._published_fixture:
                 self._publish_fixture()
+            # the next run's schedule starts once its scene is loaded: the load is a gap
+            # between two runs, not samples
+            self._anchor(time.monotonic())
             sample = self.sim.step_sample()
+        self._run_samples += 1
         s = self._settings
         self.current_cf = sample.contact_formation
         wrench_due, pose_due = self._timing.due(self.samples)
-        now_ns = self.get_clock().now().nanoseconds
+        # stamps on the nominal grid of simulated time: a late sample keeps its own stamp
+        true_ns = self._origin_ns + sample.stamp_ns
         if wrench_due:
             self._label_msg.data = sample.contact_formation
             self._label_pub.publish(self._label_msg)
-            stamp = _stamp(self._timing.stamp_ns(0, now_ns))
+            stamp = _stamp(self._timing.stamp_ns(0, true_ns))
             if sample.wrench_valid:
                 self._publish_wrench(self._wrench_pub, self._wrench_msg, stamp, sample.wrench)
             else:
@@ -287,18 +339,19 @@ class LwrSimNode(Node):
         if pose_due:
             p, q = sample.position, sample.quaternion_xyzw
             pm = self._pose_msg
-            pm.header.stamp = _stamp(self._timing.stamp_ns(1, now_ns))
+            pm.header.stamp = _stamp(self._timing.stamp_ns(1, true_ns))
             pm.header.frame_id = s['pose_frame_id']
             pos, ori = pm.pose.position, pm.pose.orientation
-            pos.x, pos.y, pos.z = (float(v) for v in p)
-            ori.x, ori.y, ori.z, ori.w = (float(v) for v in q)
+            pos.x, pos.y, pos.z = p.tolist()
+            ori.x, ori.y, ori.z, ori.w = q.tolist()
             self._pose_pub.publish(pm)
         self.samples += 1
+        return True
 
     def _publish_wrench(self, pub, msg: WrenchStamped, stamp, wrench) -> None:
         msg.header.stamp, msg.header.frame_id = stamp, self._settings['wrench_frame_id']
         f, t = msg.wrench.force, msg.wrench.torque
-        f.x, f.y, f.z, t.x, t.y, t.z = (float(v) for v in wrench)
+        f.x, f.y, f.z, t.x, t.y, t.z = wrench.tolist()
         pub.publish(msg)
 
     def _report(self) -> None:
@@ -313,6 +366,7 @@ class LwrSimNode(Node):
             p50 = p99 = float('nan')
         self._intervals_s.clear()
         target = 1.0 / self._period_s
+        behind = self.behind_s(now_s)
         # hardware_id: the simulated robot, named by its FRI stream (the recognizer that
         # reads it reports the same id)
         status = DiagnosticStatus(name=diagnostic_name(self, 'simulator'),
@@ -328,13 +382,16 @@ class LwrSimNode(Node):
             status.level = DiagnosticStatus.WARN
             status.message = (f'publishing at {rate:.1f} Hz; {self.dropped_wrench} non-finite '
                               'wrench estimate(s) dropped')
-        elif rate < 0.9 * target:
+        elif rate < (1.0 - RATE_TOLERANCE) * target or behind > MAX_BEHIND_S:
             status.level = DiagnosticStatus.WARN
-            status.message = f'publishing at {rate:.1f} Hz, below {target:.1f} Hz'
+            status.message = (f'publishing at {rate:.1f} Hz, nominal {target:.1f} Hz: the '
+                              f'simulation runs {behind:.3f} s behind its schedule (stamps '
+                              'stay on the simulated time grid)')
         else:
             status.level, status.message = DiagnosticStatus.OK, f'publishing at {rate:.1f} Hz'
         values = {
             'rate_hz': f'{rate:.2f}', 'target_rate_hz': f'{target:.2f}',
+            'behind_s': f'{behind:.4f}',
             'jitter_p50_ms': f'{p50:.3f}', 'jitter_p99_ms': f'{p99:.3f}',
             'samples': str(self.samples), 'contact_formation': self.current_cf,
             'fri_model': self.sim.fri_model, 'motion': self.sim.task.motion,

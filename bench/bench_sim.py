@@ -1,20 +1,25 @@
 #!/usr/bin/env python3
-"""The simulator's speed: headless real-time factor, and the live node's rate and jitter.
+"""The simulator's speed beside its physics floor: headless real-time factors, and the live node.
 
-1. Headless: simulated time / wall time of whole runs (median over runs with different seeds),
-   side by side: the default (control at 500 Hz, each torque held for two 1 kHz physics
-   steps, the joint-torque FRI model) vs the same with the ideal FRI model (the older,
-   cheaper measurement: the estimator's cost), vs control at 1 kHz (the peer: the prototype of
-   docs/architecture.md, "Simulator facts", reached 3.3x at 1 kHz and 4.9x at 500 Hz), and the
-   sim alone vs ``simulate_to_bag`` (sim + mcap, with sim/true_wrench).
-2. Live: the ``lwr_sim`` node in its own process (unique ROS domain, discovery on localhost),
-   a subscriber in this process counting ``fri/wrench`` for a window: achieved rate, and the
-   inter-message interval and its jitter |interval - 10 ms| (p50/p99), beside the node's own
-   tick jitter from /diagnostics. The peer figures are the rclpy transport latency of
-   docs/architecture.md, "Simulator facts"
-   (p50 0.70 ms, p99 1.3 ms at 100 Hz between processes).
+1. Headless: simulated time / wall time and / CPU time of whole runs (median over runs with
+   different seeds), side by side: the default (control at 500 Hz, each torque held for two
+   1 kHz physics steps, the joint-torque FRI model), the same with the ideal FRI model (the
+   estimator's cost), control at 1 kHz, and ``simulate_to_bag`` (sim + mcap). Beside each:
+   the physics floor (the peer), a plain PyBullet loop run in the same minutes for the same
+   simulated time: pybullet_data's 7-joint iiwa and a small cube resting on a plane, stepped
+   at 1 kHz, with joint states, ``calculateJacobian`` and torque commands at 500 Hz
+   (``physics_floor``); and the ratio CPU factor / floor CPU factor. CPU time, not wall: on
+   a shared machine the wall-clock figures fall with the load, these much less.
+2. Live: the ``lwr_sim`` node in its own process (unique ROS domain, discovery on localhost)
+   at ``--live-wrench-hz`` / ``--live-pose-hz`` with the joint-torque model, and beside it
+   the recognizer (``pairing: hold``, bench_recognizer's synthetic 7-CF model) unless
+   ``--no-recognizer``; a subscriber in this process counts ``fri/wrench`` and the
+   recognizer's answers over the window: achieved rate against the nominal, the share of
+   samples answered, the node's own /diagnostics (rate, ``behind_s``), stamps off the
+   simulated time grid, inter-arrival times, and each process's CPU share of one core.
 
 Usage: bench/bench_sim.py [--task A] [--runs 3] [--live-s 20] [--quick] [--no-live]
+       [--live-wrench-hz 1000] [--live-pose-hz 250] [--no-recognizer] [--docs]
 """
 from __future__ import annotations
 
@@ -35,6 +40,8 @@ from cf_sim_bridge.sim import LwrCornerSim
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from results_page import markdown_table, write_section  # noqa: E402
+
+CLK_TCK = os.sysconf('SC_CLK_TCK')
 
 #: CPU-time real-time factors of the headless runs (sim time / this process's CPU time), per
 #: setting: on a shared machine the wall-clock figure falls with the load, this one much less
@@ -104,63 +111,113 @@ def bag_ratio(task: str, seed: int, label: str = '') -> float:
     return stats.realtime_factor
 
 
-def live(seconds: float, task: str) -> dict[str, float]:
+def cpu_ticks(pid: int) -> int:
+    """utime + stime of a process in clock ticks (fields 14 and 15 of /proc/<pid>/stat)."""
+    fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    return int(fields[11]) + int(fields[12])
+
+
+def live(seconds: float, task: str, wrench_hz: float, pose_hz: float,
+         recognizer: bool) -> dict[str, float]:
+    """The lwr_sim node (and the recognizer, pairing hold, on bench_recognizer's synthetic
+    model) in processes of their own; this process counts what arrives over the window."""
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
     os.environ['ROS_DOMAIN_ID'] = str(150 + os.getpid() % 50)
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import WrenchStamped
-    from rclpy.qos import qos_profile_sensor_data
+    from rclpy.qos import QoSProfile, qos_profile_sensor_data
+    from std_msgs.msg import String
 
-    proc = subprocess.Popen([sys.executable, '-m', 'cf_sim_bridge.sim_node', '--ros-args',
-                             '-p', f'task:={task}', '-p', 'end_of_task:=loop'],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    tmp = tempfile.TemporaryDirectory()
+    procs = {'sim': subprocess.Popen(
+        [sys.executable, '-m', 'cf_sim_bridge.sim_node', '--ros-args', '-p', f'task:={task}',
+         '-p', 'end_of_task:=loop', '-p', f'wrench_rate_hz:={wrench_hz}',
+         '-p', f'pose_rate_hz:={pose_hz}', '-p', 'fri_model:=torque'],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)}
+    if recognizer:
+        from bench_recognizer import synthetic_model
+        model = synthetic_model(Path(tmp.name) / 'model.npz')
+        procs['recognizer'] = subprocess.Popen(
+            [sys.executable, '-m', 'cf_recognition.ros.recognizer_node', '--ros-args',
+             '-p', f'model_path:={model}', '-p', 'pairing:=hold', '-p', 'qos_depth:=100',
+             '-p', 'publish_values:=false', '--log-level', 'warn'],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     context = rclpy.context.Context()
     rclpy.init(context=context)
     node = rclpy.create_node('bench_sim_probe', context=context)
     executor = rclpy.executors.SingleThreadedExecutor(context=context)
     executor.add_node(node)
     arrivals: list[float] = []
+    stamps: list[int] = []
+    answers: list[float] = []
     diag: list[dict[str, str]] = []
-    node.create_subscription(WrenchStamped, 'fri/wrench',
-                             lambda m: arrivals.append(time.monotonic()), qos_profile_sensor_data)
+    depth = QoSProfile(history=qos_profile_sensor_data.history, depth=1000,
+                       reliability=qos_profile_sensor_data.reliability,
+                       durability=qos_profile_sensor_data.durability)
+
+    def on_wrench(m) -> None:
+        arrivals.append(time.monotonic())
+        stamps.append(m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec)
+
+    node.create_subscription(WrenchStamped, 'fri/wrench', on_wrench, depth)
+    node.create_subscription(String, 'recognizer/contact_formation',
+                             lambda m: answers.append(time.monotonic()), 1000)
     node.create_subscription(
         DiagnosticArray, '/diagnostics',
         lambda m: diag.extend({kv.key: kv.value for kv in s.values} for s in m.status
-                              if s.name.startswith('lwr_sim')), 10)
+                              if s.name.endswith('lwr_sim: simulator')), 10)
     try:
-        deadline = time.monotonic() + 30.0
-        while not arrivals and time.monotonic() < deadline:
+        deadline = time.monotonic() + 60.0
+        while (not arrivals or (recognizer and not answers)) and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.05)
-        if not arrivals:
-            raise SystemExit('bench_sim: the node published nothing within 30 s')
-        end = time.monotonic() + 1.0                 # let discovery settle
+        if not arrivals or (recognizer and not answers):
+            raise SystemExit('bench_sim: no wrench (or no recognizer answer) within 60 s')
+        end = time.monotonic() + 2.0                 # let discovery and the start settle
         while time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.02)
+            executor.spin_once(timeout_sec=0.01)
+        ticks0 = {name: cpu_ticks(p.pid) for name, p in procs.items()}
         arrivals.clear()
+        stamps.clear()
+        answers.clear()
         diag.clear()
-        end = time.monotonic() + seconds
+        t0 = time.monotonic()
+        end = t0 + seconds
         while time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.02)
+            executor.spin_once(timeout_sec=0.01)
+        window = time.monotonic() - t0
+        cpu = {name: (cpu_ticks(p.pid) - ticks0[name]) / CLK_TCK / window
+               for name, p in procs.items()}
     finally:
-        proc.send_signal(signal.SIGINT)
-        proc.wait(timeout=10)
+        for p in procs.values():
+            p.send_signal(signal.SIGINT)
+        for p in procs.values():
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=context)
+        tmp.cleanup()
     t = np.array(arrivals)
+    period_ms = 1e3 / wrench_hz
     intervals_ms = np.diff(t) * 1e3
-    jitter_ms = np.abs(intervals_ms - 10.0)
+    stamp_steps = np.diff(np.array(stamps, dtype=np.int64))
+    med = statistics.median
     return {
-        'messages': len(t), 'rate_hz': (len(t) - 1) / (t[-1] - t[0]),
+        'messages': len(t), 'rate_hz': len(t) / window, 'nominal_hz': wrench_hz,
+        'answers': len(answers), 'answered': len(answers) / max(len(t), 1),
         'interval_p50_ms': float(np.percentile(intervals_ms, 50)),
         'interval_p99_ms': float(np.percentile(intervals_ms, 99)),
-        'jitter_p50_ms': float(np.percentile(jitter_ms, 50)),
-        'jitter_p99_ms': float(np.percentile(jitter_ms, 99)),
-        'node_jitter_p50_ms': statistics.median(float(d['jitter_p50_ms']) for d in diag),
-        'node_jitter_p99_ms': statistics.median(float(d['jitter_p99_ms']) for d in diag),
-        'node_rate_hz': statistics.median(float(d['rate_hz']) for d in diag),
+        'jitter_p99_ms': float(np.percentile(np.abs(intervals_ms - period_ms), 99)),
+        'off_grid_stamps': int(np.count_nonzero(stamp_steps % int(round(period_ms * 1e6)))),
+        'node_rate_hz': med(float(d['rate_hz']) for d in diag),
+        'node_behind_s': max(float(d.get('behind_s', 'nan')) for d in diag),
+        'node_warnings': sum(1 for d in diag if float(d['rate_hz']) < 0.99 * wrench_hz),
+        'node_reports': len(diag),
+        'cpu_sim': cpu['sim'], 'cpu_recognizer': cpu.get('recognizer', float('nan')),
     }
 
 
@@ -169,6 +226,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--task', default='A')
     parser.add_argument('--runs', type=int, default=3)
     parser.add_argument('--live-s', type=float, default=20.0)
+    parser.add_argument('--live-wrench-hz', type=float, default=1000.0)
+    parser.add_argument('--live-pose-hz', type=float, default=250.0)
+    parser.add_argument('--no-recognizer', action='store_true',
+                        help='the live node alone, without the recognizer beside it')
     parser.add_argument('--quick', action='store_true', help="task 'short', 1 run, 5 s live")
     parser.add_argument('--no-live', action='store_true', help='headless figures only')
     parser.add_argument('--docs', action='store_true',
@@ -220,19 +281,33 @@ def main(argv: list[str] | None = None) -> int:
             write_section('benchmarks', 'bench-sim', 'Simulator speed', '\n'.join(tables))
         return 0
     print()
-    print(f'live lwr_sim node, task {task}, {live_s:.0f} s window, subscriber in another process; '
+    print(f'live lwr_sim node, task {task}, fri_model torque, wrench {args.live_wrench_hz:g} Hz / '
+          f'pose {args.live_pose_hz:g} Hz, {live_s:.0f} s window'
+          f'{", recognizer beside it (pairing hold)" if not args.no_recognizer else ""}; '
           f'load average before: {os.getloadavg()[0]:.2f}')
-    r = live(live_s, task)
-    print(f'  messages {r["messages"]}, rate {r["rate_hz"]:.2f} Hz (node reports '
-          f'{r["node_rate_hz"]:.2f} Hz)')
-    print(f'  inter-message interval p50 {r["interval_p50_ms"]:.3f} ms, '
-          f'p99 {r["interval_p99_ms"]:.3f} ms')
-    print(f'  {"jitter |interval - 10 ms|":38s} {"p50 ms":>8s} {"p99 ms":>8s}')
-    print(f'  {"subscriber (ours, end to end)":38s} {r["jitter_p50_ms"]:8.3f} '
-          f'{r["jitter_p99_ms"]:8.3f}')
-    print(f'  {"node timer ticks (ours, /diagnostics)":38s} {r["node_jitter_p50_ms"]:8.3f} '
-          f'{r["node_jitter_p99_ms"]:8.3f}')
-    print(f'  {"rclpy transport latency (peer)":38s} {0.70:8.3f} {1.3:8.3f}')
+    r = live(live_s, task, args.live_wrench_hz, args.live_pose_hz, not args.no_recognizer)
+    live_rows = [
+        ('fri/wrench received', f'{r["messages"]} in {live_s:.0f} s: {r["rate_hz"]:.1f} Hz, '
+         f'{100 * r["rate_hz"] / r["nominal_hz"]:.1f} % of nominal {r["nominal_hz"]:g} Hz'),
+        ('node /diagnostics rate (median)', f'{r["node_rate_hz"]:.1f} Hz; reports below 99 %: '
+         f'{r["node_warnings"]} of {r["node_reports"]}; max behind_s {r["node_behind_s"]:.3f}'),
+        ('stamps off the simulated grid', f'{r["off_grid_stamps"]}'),
+        ('inter-arrival p50 / p99', f'{r["interval_p50_ms"]:.3f} / {r["interval_p99_ms"]:.3f} ms '
+         f'(jitter p99 {r["jitter_p99_ms"]:.3f} ms)'),
+        ('CPU share of one core', f'sim {100 * r["cpu_sim"]:.0f} %, recognizer '
+         f'{100 * r["cpu_recognizer"]:.0f} %'),
+    ]
+    if not args.no_recognizer:
+        live_rows.insert(1, ('recognizer answers', f'{r["answers"]}: {100 * r["answered"]:.1f} % '
+                             'of the wrench samples received'))
+    for name, value in live_rows:
+        print(f'  {name:34s} {value}')
+    print(f'  load average after: {os.getloadavg()[0]:.2f}')
+    tables.append(f'Live, task {task}, wrench {args.live_wrench_hz:g} Hz / pose '
+                  f'{args.live_pose_hz:g} Hz, {live_s:.0f} s window.\n\n'
+                  + markdown_table(('measure', 'value'), live_rows))
+    if args.docs:
+        write_section('benchmarks', 'bench-sim', 'Simulator speed', '\n'.join(tables))
     return 0
 
 

@@ -36,6 +36,9 @@ Wrench, at every control step (500 Hz, where the contact data is read):
   ``lowpass_time_constant_s``, at the control rate) and sampled at the FRI rate. The filter acts
   on tau_hat and the (per sample constant) pseudo-inverse is applied at the sample: both are
   linear, so this equals filtering F_hat, for one 6x7 product per sample instead of per step.
+  The per-step torques of a sample period are evaluated together at its end (nothing reads
+  them in between), and the filter over the period in closed form:
+  f_k = (1 - a)^k f_0 + sum_j a (1 - a)^(k-1-j) tau_j, a = dt / (T + dt).
 - The reported wrench is F_hat turned into the *measured* tool frame (the controller only knows
   its own pose). A non-finite estimate (``valid`` False) is never reported: the caller drops it.
 
@@ -350,6 +353,7 @@ class TorqueFriEstimator:
         self._qdots: list[np.ndarray] = []
         self._dt_s = 0.0
         self._weights: dict[tuple[int, float], tuple[float, np.ndarray]] = {}
+        self._offset_terms: dict[float, tuple[float, np.ndarray]] = {}
         gx, gy, gz = self._load_weight.tolist()
         self._load_weight_xyz = (gx, gy, gz)
         self._load_force_xyz = tuple(self._load_force.tolist())
@@ -413,6 +417,13 @@ class TorqueFriEstimator:
         return np.array([fx, fy, fz, -(ly * gz - lz * gy), -(lz * gx - lx * gz),
                          -(lx * gy - ly * gx)])
 
+    def _offset_step(self, dt_s: float) -> tuple[float, np.ndarray]:
+        """The offsets' Ornstein-Uhlenbeck step over dt_s: decay a = dt / T and the spread
+        sqrt(2 a) sigma (7,) of its innovation (kept per dt)."""
+        a = dt_s / self.model.offset_time_constant_s
+        terms = self._offset_terms[dt_s] = (a, math.sqrt(2.0 * a) * self._offset_std)
+        return terms
+
     def pseudo_inverse(self, jacobian: np.ndarray) -> np.ndarray:
         """(J^T)^+ (6, 7), damped near a singularity; sets ``last_damping`` (lambda)."""
         m = self.model
@@ -432,16 +443,15 @@ class TorqueFriEstimator:
         if rotation is not None:
             self._rotation = rotation
         m, rng = self.model, self.rng
-        a = dt_s / m.offset_time_constant_s
-        self._offset += (-a * self._offset
-                         + math.sqrt(2.0 * a) * self._offset_std * rng.standard_normal(7))
+        a, spread = self._offset_terms.get(dt_s) or self._offset_step(dt_s)
+        self._offset += -a * self._offset + spread * rng.standard_normal(7)
         jac = self._jacobian
         tau = self._filtered + self._offset + jac.T.dot(self.load_wrench(self._rotation))
         wrench_world = self.pseudo_inverse(jac).dot(tau)
         q_meas = np.asarray(q, dtype=float) + m.encoder_noise_rad * rng.standard_normal(7)
         if m.encoder_resolution_rad > 0.0:
             res = m.encoder_resolution_rad
-            q_meas = np.round(q_meas / res) * res
+            q_meas = np.rint(q_meas / res) * res          # round half to even, as np.round
         position, rot = self.kinematics.tool_pose(q_meas)
         wrench = wrench_world.reshape(2, 3).dot(rot).ravel()      # [R^T f, R^T t]
         valid = bool(np.isfinite(wrench).all())

@@ -42,6 +42,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from results_page import markdown_table, write_section  # noqa: E402
 
 CLK_TCK = os.sysconf('SC_CLK_TCK')
+#: the section of docs/benchmarks.md that --docs writes
+TITLE = 'Simulation speed (`bench/bench_sim.py`)'
 
 #: CPU-time real-time factors of the headless runs (sim time / this process's CPU time), per
 #: setting: on a shared machine the wall-clock figure falls with the load, this one much less
@@ -278,7 +280,7 @@ def main(argv: list[str] | None = None) -> int:
               'simulated time, run beside them).\n\n' + markdown_table(header, rows)]
     if args.no_live:
         if args.docs:
-            write_section('benchmarks', 'bench-sim', 'Simulator speed', '\n'.join(tables))
+            write_section('benchmarks', 'bench-sim', TITLE, '\n'.join(tables))
         return 0
     print()
     print(f'live lwr_sim node, task {task}, fri_model torque, wrench {args.live_wrench_hz:g} Hz / '
@@ -307,7 +309,7 @@ def main(argv: list[str] | None = None) -> int:
                   f'{args.live_pose_hz:g} Hz, {live_s:.0f} s window.\n\n'
                   + markdown_table(('measure', 'value'), live_rows))
     if args.docs:
-        write_section('benchmarks', 'bench-sim', 'Simulator speed', '\n'.join(tables))
+        write_section('benchmarks', 'bench-sim', TITLE, '\n'.join(tables))
     return 0
 
 

@@ -36,6 +36,9 @@ Wrench, at every control step (500 Hz, where the contact data is read):
   ``lowpass_time_constant_s``, at the control rate) and sampled at the FRI rate. The filter acts
   on tau_hat and the (per sample constant) pseudo-inverse is applied at the sample: both are
   linear, so this equals filtering F_hat, for one 6x7 product per sample instead of per step.
+  The per-step torques of a sample period are evaluated together at its end (nothing reads
+  them in between), and the filter over the period in closed form:
+  f_k = (1 - a)^k f_0 + sum_j a (1 - a)^(k-1-j) tau_j, a = dt / (T + dt).
 - The reported wrench is F_hat turned into the *measured* tool frame (the controller only knows
   its own pose). A non-finite estimate (``valid`` False) is never reported: the caller drops it.
 
@@ -93,6 +96,8 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
+
+from cf_sim_bridge import small_linalg
 
 #: maximum joint torques of the LBR iiwa 7 R800 (N m), axes 1-7 (data sheet)
 IIWA7_MAX_TORQUE_NM = (176.0, 176.0, 110.0, 110.0, 110.0, 40.0, 40.0)
@@ -274,6 +279,9 @@ class Kinematics:
                 segments.append(pending)
                 pending = np.eye(4)
         self._segments = np.array(segments).reshape(-1, 4, 4)          # (n, 4, 4)
+        self._columns_0 = self._segments[:, :, 0].copy()
+        self._columns_1 = self._segments[:, :, 1].copy()
+        self._turned = self._segments.copy()           # columns 0 and 1 rewritten per call
         self._tail = pending
         n_revolute = len(segments)
         self.joint_offset_rad = (joint_offset_rad * rng.standard_normal(n_revolute)
@@ -283,15 +291,14 @@ class Kinematics:
         """Position (3,) and rotation (3, 3) of the last link of the chain for angles q (n,)."""
         q = np.asarray(q, dtype=float) + self.joint_offset_rad
         c, s = np.cos(q)[:, None], np.sin(q)[:, None]
-        a = self._segments
-        # A_i Rz(q_i) for every joint at once: the first two columns turn
-        m = a.copy()
-        m[:, :, 0] = c * a[:, :, 0] + s * a[:, :, 1]
-        m[:, :, 1] = c * a[:, :, 1] - s * a[:, :, 0]
+        a0, a1, m = self._columns_0, self._columns_1, self._turned
+        # A_i Rz(q_i) for every joint at once: the first two columns turn, the others are A_i's
+        m[:, :, 0] = c * a0 + s * a1
+        m[:, :, 1] = c * a1 - s * a0
         t = m[0]
         for k in range(1, m.shape[0]):
-            t = t @ m[k]
-        t = t @ self._tail
+            t = t.dot(m[k])
+        t = t.dot(self._tail)
         return t[:3, 3].copy(), t[:3, :3].copy()
 
 
@@ -340,62 +347,113 @@ class TorqueFriEstimator:
         self._load_com = np.asarray(m.load_com_error_m, dtype=float)
         self._jacobian = np.zeros((6, 7))
         self._rotation = np.eye(3)
+        # the control steps of the current sample period, not yet filtered (``_flush``)
+        self._wrenches: list[np.ndarray] = []
+        self._jacobians: list[np.ndarray] = []
+        self._qdots: list[np.ndarray] = []
+        self._dt_s = 0.0
+        self._weights: dict[tuple[int, float], tuple[float, np.ndarray]] = {}
+        self._offset_terms: dict[float, tuple[float, np.ndarray]] = {}
+        gx, gy, gz = self._load_weight.tolist()
+        self._load_weight_xyz = (gx, gy, gz)
+        self._load_force_xyz = tuple(self._load_force.tolist())
         self.last_damping = 0.0
 
-    def update(self, wrench_world: np.ndarray, jacobian: np.ndarray, qdot, rotation: np.ndarray,
+    def update(self, wrench_world: np.ndarray, jacobian: np.ndarray, qdot, rotation,
                dt_s: float) -> None:
+        """Record one control step (the arrays are kept, not copied: pass fresh ones); the
+        arithmetic is done for the whole sample period at once in ``measure`` (the filtered
+        torques are only read there). ``rotation`` (3, 3) may be None when ``measure`` is
+        given the rotation."""
+        if len(self._wrenches) >= self._controls or (self._wrenches and dt_s != self._dt_s):
+            self._flush()
+        self._wrenches.append(wrench_world)
+        self._jacobians.append(jacobian)
+        self._qdots.append(qdot)
+        self._dt_s = dt_s
+        self._jacobian = jacobian
+        if rotation is not None:
+            self._rotation = rotation
+
+    def _filter_weights(self, k: int, dt_s: float) -> tuple[float, np.ndarray]:
+        """The first-order low-pass over k steps in closed form: f_k = d f_0 + w @ tau (k,)."""
+        key = (k, dt_s)
+        if key not in self._weights:
+            alpha = dt_s / (self.model.lowpass_time_constant_s + dt_s)
+            self._weights[key] = ((1.0 - alpha) ** k,
+                                  alpha * (1.0 - alpha) ** np.arange(k - 1, -1, -1))
+        return self._weights[key]
+
+    def _flush(self) -> None:
+        """The pending control steps' torque estimates through the low-pass filter."""
+        k = len(self._wrenches)
+        if k == 0:
+            return
         m = self.model
+        # the terms that change within a sample: contact + hand, friction, noise. The offsets
+        # and the load error change slowly (per sample): added at the sample, after the filter
+        # (a first-order low-pass passes a constant unchanged). The noise of a sample period is
+        # drawn at its first step.
         if self._noise_k >= self._controls:
             self._noise = m.torque_noise_nm * self.rng.standard_normal((self._controls, 7))
             self._noise_k = 0
-        # the terms that change within a sample: contact + hand, friction, noise. The offsets
-        # and the load error change slowly (per sample): added at the sample, after the filter
-        # (a first-order low-pass passes a constant unchanged)
-        qd = qdot
-        tau = jacobian.T @ wrench_world
+        qd = np.array(self._qdots)
+        tau = np.einsum('kji,kj->ki', np.array(self._jacobians), np.array(self._wrenches))
         tau += self._coulomb * np.tanh(qd * self._inv_band) + self._viscous * qd
-        tau += self._noise[self._noise_k]
-        self._noise_k += 1
-        alpha = dt_s / (m.lowpass_time_constant_s + dt_s)
-        self._filtered += alpha * (tau - self._filtered)
-        self._jacobian = jacobian
-        self._rotation = rotation
+        tau += self._noise[self._noise_k:self._noise_k + k]
+        self._noise_k += k
+        decay, weights = self._filter_weights(k, self._dt_s)
+        self._filtered = decay * self._filtered + weights.dot(tau)
+        self._wrenches.clear()
+        self._jacobians.clear()
+        self._qdots.clear()
 
     def load_wrench(self, rotation: np.ndarray) -> np.ndarray:
         """The misidentified load's gravity wrench at the TCP (6,), world frame, for the tool's
         true rotation (3, 3): actual minus modelled, force -dm g, torque -(R c_err) x (m + dm) g."""
-        lx, ly, lz = (rotation @ self._load_com).tolist()
-        gx, gy, gz = self._load_weight.tolist()
-        fx, fy, fz = self._load_force.tolist()
+        lx, ly, lz = rotation.dot(self._load_com).tolist()
+        gx, gy, gz = self._load_weight_xyz
+        fx, fy, fz = self._load_force_xyz
         return np.array([fx, fy, fz, -(ly * gz - lz * gy), -(lz * gx - lx * gz),
                          -(lx * gy - ly * gx)])
+
+    def _offset_step(self, dt_s: float) -> tuple[float, np.ndarray]:
+        """The offsets' Ornstein-Uhlenbeck step over dt_s: decay a = dt / T and the spread
+        sqrt(2 a) sigma (7,) of its innovation (kept per dt)."""
+        a = dt_s / self.model.offset_time_constant_s
+        terms = self._offset_terms[dt_s] = (a, math.sqrt(2.0 * a) * self._offset_std)
+        return terms
 
     def pseudo_inverse(self, jacobian: np.ndarray) -> np.ndarray:
         """(J^T)^+ (6, 7), damped near a singularity; sets ``last_damping`` (lambda)."""
         m = self.model
-        u, s, vt = np.linalg.svd(jacobian, full_matrices=False)        # J = U S V^T, (6,6,7)
+        u, s, vt = small_linalg.svd(jacobian)                          # J = U S V^T, (6,6,7)
         s_min = float(s[-1])
         lam2 = 0.0
         if s_min < m.singular_threshold:
             lam2 = m.damping_max ** 2 * (1.0 - (s_min / m.singular_threshold) ** 2)
         self.last_damping = math.sqrt(lam2)
         # J^T = V S U^T, its damped inverse U diag(s / (s^2 + lam2)) V^T
-        return (u * (s / (s * s + lam2))) @ vt
+        return (u * (s / (s * s + lam2))).dot(vt)
 
-    def measure(self, q, dt_s: float):
+    def measure(self, q, dt_s: float, rotation: np.ndarray | None = None):
+        """The sample (see the class docstring); ``rotation`` (3, 3) is the cube's true
+        rotation now (default: the one of the last ``update``)."""
+        self._flush()
+        if rotation is not None:
+            self._rotation = rotation
         m, rng = self.model, self.rng
-        a = dt_s / m.offset_time_constant_s
-        self._offset += (-a * self._offset
-                         + math.sqrt(2.0 * a) * self._offset_std * rng.standard_normal(7))
+        a, spread = self._offset_terms.get(dt_s) or self._offset_step(dt_s)
+        self._offset += -a * self._offset + spread * rng.standard_normal(7)
         jac = self._jacobian
-        tau = self._filtered + self._offset + jac.T @ self.load_wrench(self._rotation)
-        wrench_world = self.pseudo_inverse(jac) @ tau
+        tau = self._filtered + self._offset + jac.T.dot(self.load_wrench(self._rotation))
+        wrench_world = self.pseudo_inverse(jac).dot(tau)
         q_meas = np.asarray(q, dtype=float) + m.encoder_noise_rad * rng.standard_normal(7)
         if m.encoder_resolution_rad > 0.0:
             res = m.encoder_resolution_rad
-            q_meas = np.round(q_meas / res) * res
+            q_meas = np.rint(q_meas / res) * res          # round half to even, as np.round
         position, rot = self.kinematics.tool_pose(q_meas)
-        wrench = (rot.T @ wrench_world.reshape(2, 3).T).T.ravel()
+        wrench = wrench_world.reshape(2, 3).dot(rot).ravel()      # [R^T f, R^T t]
         valid = bool(np.isfinite(wrench).all())
         return wrench, position, quaternion_from_rotation(rot), valid
 

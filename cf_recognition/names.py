@@ -17,6 +17,10 @@ RECOGNIZER_NODE = 'recognizer'
 CF_OUTPUT = 'contact_formation'
 LOG_LIKELIHOODS_OUTPUT = 'log_likelihoods'
 POSTERIOR_OUTPUT = 'posterior'
+#: the same as numbers (sensor_msgs/JointState: name = CFs, position = values), stamped
+CF_STAMPED_OUTPUT = 'contact_formation_stamped'
+LOG_LIKELIHOOD_VALUES_OUTPUT = 'log_likelihood_values'
+POSTERIOR_VALUES_OUTPUT = 'posterior_values'
 
 #: the default topics as they appear in a bag (fully qualified)
 BAG_WRENCH_TOPIC = '/' + WRENCH_TOPIC

@@ -30,7 +30,12 @@
     # History depth of the sensor-data (best-effort) subscriptions (read_only): what waits
     # while the node is busy (a model reload takes 10-30 ms: 30 samples at 1 kHz).
     qos_depth: 100
-    # Also publish ~/log_likelihoods and ~/posterior (per-CF values).
+    # Also publish the per-CF values, stamped with the input sample's stamp:
+    # ~/posterior_values and ~/log_likelihood_values (sensor_msgs/JointState: name = the CFs,
+    # position = the values; plot /recognizer/posterior_values/position[i]) and, as text for
+    # one more release, ~/posterior and ~/log_likelihoods (DiagnosticArray). Always published:
+    # ~/contact_formation (String) and ~/contact_formation_stamped (JointState: name = [CF],
+    # position = [its index in the model's labels, -1 = unknown]).
     publish_values: true
     # Temporal smoothing: 'none' (the paper: every sample on its own) or 'hmm'.
     smoothing: 'none'
@@ -50,6 +55,10 @@
     fixture_topic: 'sim/fixture_pose'
     # Register the stand online from the samples; used once locked (read_only).
     fixture_estimation: false
+    # No stand pose (fixture_pose, fixture_topic) this long after activation: the training
+    # stand recorded in the model is assumed (WARN in /diagnostics); a later pose wins from
+    # the next sample on (s, read_only; without fixture_topic it is assumed at once).
+    fixture_wait_s: 2.0
     # Managed (lifecycle) node: start unconfigured, configure/activate/deactivate/cleanup
     # through the lifecycle services (read_only).
     managed: false

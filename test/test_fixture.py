@@ -3,7 +3,7 @@
 Core maths (FixturePose, fixture-relative features, registration by EM) on synthetic data;
 the simulator on a moved stand (real PyBullet, task 'short'); bags with /sim/fixture_pose
 read back with rosbags; train and evaluate on them; the recognizer node with a given pose,
-a fixture topic and the start error of a fixture-relative model without any pose.
+a fixture topic and the start error of a fixture-relative model that can get no pose.
 """
 from __future__ import annotations
 
@@ -320,13 +320,20 @@ def _node_stream(fixture: FixturePose, n_per_cf: int = 8):
     return Stream(w, bp, bq, labels)
 
 
-def test_node_refuses_a_fixture_relative_model_without_a_pose(rclpy_context, fixture_model):
+def test_node_refuses_a_fixture_relative_model_without_any_pose(rclpy_context, tmp_path):
+    """No parameter, no topic and no training stand recorded in the model: nothing could
+    ever give the stand's pose (with a training stand the node assumes it:
+    test_recognizer_stand.py)."""
     from rclpy.parameter import Parameter
 
     from cf_recognition.ros.recognizer_node import RecognizerNode
-    with pytest.raises(FeatureError.__mro__[1], match='fixture-relative'):
+    home = FixturePose.from_offset_yaw(CORNER)
+    clf, fe = _synthetic_model(home)
+    fe.training_fixture = None
+    path = save_model(CFModel(clf, fe, {}), tmp_path / 'no_stand.npz')
+    with pytest.raises(FeatureError.__mro__[1], match='records no training stand'):
         RecognizerNode(context=rclpy_context, parameter_overrides=[
-            Parameter('model_path', value=str(fixture_model)),
+            Parameter('model_path', value=str(path)),
             Parameter('fixture_topic', value='')])
 
 
@@ -389,7 +396,7 @@ def test_node_waits_for_the_fixture_topic_and_counts_what_it_drops(rclpy_context
     from test_recognizer_node import start
 
     stream = _node_stream(FixturePose.from_offset_yaw(CORNER))
-    peer = start(rclpy_context, fixture_model)
+    peer = start(rclpy_context, fixture_model, fixture_wait_s=600.0)
     try:
         for i in range(5):
             peer.send(1_700_000_000_000_000_000 + i * 10_000_000, stream, i)

@@ -302,7 +302,7 @@ def test_yaml_defaults_equal_the_declared_ones_and_descriptors_say_what_is_live(
         k: list(v) if isinstance(v, tuple) else v for k, v in PARAMETER_DEFAULTS.items()}
     read_only = {p.name for p in PARAMETERS if p.descriptor().read_only}
     assert read_only == {'max_pending', 'qos_depth', 'diagnostics_period_s', 'fixture_topic',
-                         'fixture_estimation', 'managed'}
+                         'fixture_estimation', 'fixture_wait_s', 'managed'}
     assert all(p.descriptor().description for p in PARAMETERS)
     tol = next(p for p in PARAMETERS if p.name == 'pair_tolerance_s').descriptor()
     assert tol.floating_point_range[0].from_value == 0.0

@@ -9,8 +9,9 @@ PoseStamped: 7) is ``stamp.sec`` int32, ``stamp.nanosec`` uint32, ``frame_id`` (
 including the NUL, the bytes), padding to 8, the doubles.
 
 Readers: :func:`unpack_stamped` (one message), :func:`decode_stamped` (many messages of one
-length at once, numpy). Writers: :func:`string_cdr` (std_msgs/String) and
-:class:`LabelledValuesCdr` (the recognizer's per-CF DiagnosticArray). Stamps: :func:`stamp_ns`
+length at once, numpy). Writers: :func:`string_cdr` (std_msgs/String),
+:class:`LabelledValuesCdr` (the recognizer's per-CF DiagnosticArray) and
+:class:`NamedValuesCdr` (its numeric per-CF sensor_msgs/JointState). Stamps: :func:`stamp_ns`
 for any message stamp (rclpy or rosbags), :func:`split_ns` for the reverse.
 """
 from __future__ import annotations
@@ -20,8 +21,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-__all__ = ['CDR_LE', 'LabelledValuesCdr', 'decode_stamped', 'header_stamp_ns', 'split_ns',
-           'stamp_ns', 'string_cdr', 'unpack_stamped']
+__all__ = ['CDR_LE', 'LabelledValuesCdr', 'NamedValuesCdr', 'decode_stamped',
+           'header_stamp_ns', 'split_ns', 'stamp_ns', 'string_cdr', 'unpack_stamped']
 
 NS_PER_S = 1_000_000_000
 #: encapsulation header of little-endian plain CDR, with its two option bytes
@@ -171,3 +172,32 @@ class LabelledValuesCdr:
             parts += (_PADS[offset & 3], key, _U32(len(text) + 1), text, b'\x00')
             offset += (-offset & 3) + len(key) + len(text) + 5
         return b''.join(parts)
+
+
+class NamedValuesCdr:
+    """A serialized sensor_msgs/JointState carrying one float64 per name in ``position``.
+
+    The recognizer's numeric per-CF outputs: ``name`` = the CF labels, ``position`` = their
+    values, ``velocity`` and ``effort`` empty, ``header.stamp`` the input sample's; a plot tool
+    takes ``position[i]`` by field path. Everything but the stamp and the values is fixed per
+    model and written once.
+    """
+
+    def __init__(self, names: Sequence[str], frame_id: str = '') -> None:
+        head = _CdrWriter(offset=8)          # after stamp.sec and stamp.nanosec
+        head.string(frame_id.encode())       # header.frame_id
+        head.u32(len(names))                 # name
+        for name in names:
+            head.string(str(name).encode())
+        head.u32(len(names))                 # position: the count, then the doubles at 8
+        head.align(8)
+        self._head = b''.join(head.parts)
+        self._values = struct.Struct(f'<{len(names)}d').pack
+        self._stamp = struct.Struct('<iI').pack
+        self._tail = b'\x00' * 8             # velocity and effort: empty (counts only)
+
+    def serialize(self, stamp_ns: int, values: Sequence[float]) -> bytes:
+        """Bytes of the JointState with header.stamp = ``stamp_ns`` and position = values."""
+        sec, nanosec = divmod(stamp_ns, NS_PER_S)
+        return b''.join((CDR_LE, self._stamp(sec, nanosec), self._head, self._values(*values),
+                         self._tail))

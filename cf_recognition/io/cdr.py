@@ -190,7 +190,8 @@ class NamedValuesCdr:
         for name in names:
             head.string(str(name).encode())
         head.u32(len(names))                 # position: the count, then the doubles at 8
-        head.align(8)
+        if names:                            # (an empty sequence has no element to align)
+            head.align(8)
         self._head = b''.join(head.parts)
         self._values = struct.Struct(f'<{len(names)}d').pack
         self._stamp = struct.Struct('<iI').pack

@@ -24,9 +24,9 @@ ALLOWED_LAYERS = {
 FORBIDDEN_PACKAGES = {
     'core': {'rclpy', 'rosbags', 'pybullet', 'pybullet_data', 'matplotlib', 'yaml',
              'builtin_interfaces', 'geometry_msgs', 'std_msgs', 'std_srvs', 'diagnostic_msgs',
-             'rcl_interfaces', 'lifecycle_msgs', 'cf_sim_bridge'},
+             'rcl_interfaces', 'lifecycle_msgs', 'sensor_msgs', 'cf_sim_bridge'},
     'io': {'rclpy', 'pybullet', 'pybullet_data', 'matplotlib', 'geometry_msgs', 'std_msgs',
-           'diagnostic_msgs', 'rcl_interfaces', 'cf_sim_bridge'},
+           'diagnostic_msgs', 'sensor_msgs', 'rcl_interfaces', 'cf_sim_bridge'},
     'ros': {'pybullet', 'pybullet_data', 'matplotlib', 'cf_sim_bridge'},
     'cli': {'rclpy', 'pybullet', 'pybullet_data', 'cf_sim_bridge'},
 }

@@ -29,6 +29,8 @@ EXPECTED_KEYS = {
     'std_msgs': ('exec_depend', 'String contact formations'),
     'std_srvs': ('exec_depend', 'Trigger of ~/reload_model'),
     'diagnostic_msgs': ('exec_depend', '/diagnostics, ~/posterior, ~/log_likelihoods'),
+    'sensor_msgs': ('exec_depend', 'JointState of ~/posterior_values, ~/log_likelihood_values, '
+                    '~/contact_formation_stamped'),
     'launch': ('exec_depend', 'launch/demo.launch.py'),
     'launch_ros': ('exec_depend', 'launch/demo.launch.py (launch_ros.actions.Node)'),
     'ament_index_python': ('exec_depend', 'launch/demo.launch.py finds config/ in the share'),
@@ -49,6 +51,7 @@ IMPORT_KEYS = {
     'rclpy': 'rclpy', 'rcl_interfaces': 'rcl_interfaces', 'lifecycle_msgs': 'lifecycle_msgs',
     'builtin_interfaces': 'builtin_interfaces', 'geometry_msgs': 'geometry_msgs',
     'std_msgs': 'std_msgs', 'std_srvs': 'std_srvs', 'diagnostic_msgs': 'diagnostic_msgs',
+    'sensor_msgs': 'sensor_msgs',
     'launch': 'launch', 'launch_ros': 'launch_ros', 'ament_index_python': 'ament_index_python',
     'numpy': 'python3-numpy', 'scipy': 'python3-scipy', 'yaml': 'python3-yaml',
     'matplotlib': 'python3-matplotlib', 'rosbags': 'python3-rosbags-pip',

@@ -24,8 +24,10 @@ reloads the model file; so does setting ``model_path``.
 
 The processing core (model engine, hot path, counters) is :mod:`cf_recognition.ros.recognition`,
 the stand's pose :mod:`cf_recognition.ros.stand_pose`, the status
-:mod:`cf_recognition.ros.recognizer_diagnostics`, the parameters
-:mod:`cf_recognition.ros.recognizer_params`; this module is the ROS plumbing around them.
+:mod:`cf_recognition.ros.recognizer_diagnostics`, the output publishers
+:mod:`cf_recognition.ros.recognizer_outputs`, the parameters
+:mod:`cf_recognition.ros.recognizer_params`; this module is the ROS plumbing around them:
+life cycle, subscriptions, parameter changes, reloads, the stand's topic and wait.
 
 A fixture-relative model (trained with the stand's pose) needs today's stand pose: the
 ``fixture_pose`` parameter (x, y, z, qx, qy, qz, qw in the pose frame) and/or the latched
@@ -57,29 +59,17 @@ from typing import Any
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.lifecycle import LifecycleNodeMixin, LifecycleState, TransitionCallbackReturn
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from sensor_msgs.msg import JointState
-from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from cf_recognition.core.fixture import FixturePose
 from cf_recognition.core.pairing import STREAMS, PoseSampler, StampPairer
 from cf_recognition.errors import CFRecognitionError, FeatureError
-from cf_recognition.names import (
-    CF_OUTPUT,
-    CF_STAMPED_OUTPUT,
-    LOG_LIKELIHOOD_VALUES_OUTPUT,
-    LOG_LIKELIHOODS_OUTPUT,
-    POSE_TOPIC,
-    POSTERIOR_OUTPUT,
-    POSTERIOR_VALUES_OUTPUT,
-    RECOGNIZER_NODE,
-    WRENCH_TOPIC,
-)
+from cf_recognition.names import POSE_TOPIC, RECOGNIZER_NODE, WRENCH_TOPIC
 from cf_recognition.ros.lifecycle import refuse_out_of_order
 from cf_recognition.ros.node_params import Param, ParameterError, check_overrides
 from cf_recognition.ros.params_files import warn_foreign_params_files
@@ -92,6 +82,7 @@ from cf_recognition.ros.recognition import (
     SamplePath,
 )
 from cf_recognition.ros.recognizer_diagnostics import RateWindow, recognizer_status, report_counts
+from cf_recognition.ros.recognizer_outputs import DecisionOutputs
 from cf_recognition.ros.recognizer_params import (
     BY_NAME,
     ENGINE_PARAMETERS,
@@ -138,7 +129,8 @@ class RecognizerNode(LifecycleNodeMixin, Node):
         self._wrench_sub = self._pose_sub = None
         self._diag_timer = self._fixture_timer = None
         self.current_cf = ''
-        self._cf_pub = self._fixture_sub = self._estimate_pub = None
+        self.outputs: DecisionOutputs | None = None
+        self._fixture_sub = self._estimate_pub = None
         self.last_transition_error = ''
         # The inputs as resolved in this node's namespace (the diagnostics' hardware_id).
         self.wrench_topic = self.resolve_topic_name(WRENCH_TOPIC)
@@ -182,23 +174,7 @@ class RecognizerNode(LifecycleNodeMixin, Node):
         self._stale_reported: tuple[str, ...] = ()
         self.rate_window = RateWindow(time.monotonic())
 
-        # Per-sample entities without rclpy's default QoS-event handlers: each handler is one
-        # more waitable the executor rebuilds into its wait set for every message (measured:
-        # most of the node's per-message CPU). Incompatible QoS is still reported by the peer
-        # (its own default handler); a best-effort volatile subscription is compatible with
-        # every publisher anyway.
-        quiet = PublisherEventCallbacks(use_default_callbacks=False)
-        self._cf_pub = self.create_publisher(String, f'~/{CF_OUTPUT}', 10, event_callbacks=quiet)
-        self._cf_stamped_pub = self.create_publisher(JointState, f'~/{CF_STAMPED_OUTPUT}', 10,
-                                                     event_callbacks=quiet)
-        self._ll_pub = self.create_publisher(DiagnosticArray, f'~/{LOG_LIKELIHOODS_OUTPUT}', 10,
-                                             event_callbacks=quiet)
-        self._posterior_pub = self.create_publisher(DiagnosticArray, f'~/{POSTERIOR_OUTPUT}', 10,
-                                                    event_callbacks=quiet)
-        self._ll_values_pub = self.create_publisher(
-            JointState, f'~/{LOG_LIKELIHOOD_VALUES_OUTPUT}', 10, event_callbacks=quiet)
-        self._posterior_values_pub = self.create_publisher(
-            JointState, f'~/{POSTERIOR_VALUES_OUTPUT}', 10, event_callbacks=quiet)
+        self.outputs = DecisionOutputs(self, settings['publish_values'])
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self._reload_srv = self.create_service(Trigger, '~/reload_model', self._on_reload)
         # the stand's pose is configuration, not a sample stream: read while inactive too
@@ -244,12 +220,11 @@ class RecognizerNode(LifecycleNodeMixin, Node):
         if self._diag_timer is not None:
             self.destroy_timer(self._diag_timer)
             self._diag_timer = None
-        if self._cf_pub is not None:   # the outputs exist (configure got that far)
-            for pub in (self._cf_pub, self._cf_stamped_pub, self._ll_pub, self._posterior_pub,
-                        self._ll_values_pub, self._posterior_values_pub, self._diag_pub):
-                self.destroy_publisher(pub)
+        if self.outputs is not None:   # the outputs exist (configure got that far)
+            self.outputs.destroy()
+            self.destroy_publisher(self._diag_pub)
             self.destroy_service(self._reload_srv)
-            self._cf_pub = None
+            self.outputs = None
         if self._fixture_sub is not None:
             self.destroy_subscription(self._fixture_sub)
             self._fixture_sub = None
@@ -303,19 +278,8 @@ class RecognizerNode(LifecycleNodeMixin, Node):
     # ------------------------------------------------------------------------------ outputs
     def _on_decided(self, engine: Engine, stamp_ns: int, label: str, wrench, position,
                     quaternion) -> None:
-        """Publish one decision (the sample path calls it; outputs are pre-serialized)."""
-        self._cf_pub.publish(engine.label_cdr[label])
-        self._cf_stamped_pub.publish(engine.winner_cdr[label].serialize(
-            stamp_ns, (engine.winner_index[label],)))
-        if self._publish_values:
-            log_likelihood = engine.pipeline.log_likelihood.tolist()
-            posterior = engine.posterior()
-            self._ll_values_pub.publish(engine.log_likelihood_values_cdr.serialize(
-                stamp_ns, log_likelihood))
-            self._posterior_values_pub.publish(engine.posterior_values_cdr.serialize(
-                stamp_ns, posterior))
-            self._ll_pub.publish(engine.log_likelihood_cdr.serialize(stamp_ns, log_likelihood))
-            self._posterior_pub.publish(engine.posterior_cdr.serialize(stamp_ns, posterior))
+        """Publish one decision (the sample path calls it) and feed the registration."""
+        self.outputs.publish(engine, stamp_ns, label)
         self.current_cf = label
         if self.stand.registration is not None:
             estimate = self.stand.add_sample(wrench, position, quaternion)
@@ -412,7 +376,8 @@ class RecognizerNode(LifecycleNodeMixin, Node):
     # ------------------------------------------------------------------- parameters, reload
     def _apply_fast_settings(self, settings: dict[str, Any]) -> None:
         """Copy the live-changeable settings the node reads per sample into attributes."""
-        self._publish_values = settings['publish_values']
+        if self.outputs is not None:
+            self.outputs.publish_values = settings['publish_values']
         self._warn_throttle_s = settings['warn_throttle_s'] or 1e-9
         if self.sample_path is not None:
             self.sample_path.apply_settings(settings)

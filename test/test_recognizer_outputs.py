@@ -142,3 +142,20 @@ def test_a_pipeline_the_model_cannot_run_is_refused_and_the_node_goes_on(peers, 
     # still recognizing, with the settings in force
     predicted, _, _ = offline(model_a, stream)
     assert peer.feed(stream, range(3)) == list(predicted[:3])
+
+
+def test_the_readable_outputs_stay_beside_the_numeric_ones(peers, model_a):
+    """Every output topic of the previous release is still offered, with its type."""
+    node = peers(model_a).node
+    offered = dict(node.get_publisher_names_and_types_by_node('recognizer', '/'))
+    assert {name: offered.get(name) for name in (
+        '/recognizer/contact_formation', '/recognizer/log_likelihoods', '/recognizer/posterior',
+        '/recognizer/contact_formation_stamped', '/recognizer/posterior_values',
+        '/recognizer/log_likelihood_values', '/diagnostics')} == {
+        '/recognizer/contact_formation': ['std_msgs/msg/String'],
+        '/recognizer/log_likelihoods': ['diagnostic_msgs/msg/DiagnosticArray'],
+        '/recognizer/posterior': ['diagnostic_msgs/msg/DiagnosticArray'],
+        '/recognizer/contact_formation_stamped': ['sensor_msgs/msg/JointState'],
+        '/recognizer/posterior_values': ['sensor_msgs/msg/JointState'],
+        '/recognizer/log_likelihood_values': ['sensor_msgs/msg/JointState'],
+        '/diagnostics': ['diagnostic_msgs/msg/DiagnosticArray']}

@@ -169,6 +169,8 @@ def test_a_reload_rebuilds_the_registration_and_the_assumed_stand(rclpy_context,
         node = peer.node
         before = node.stand.registration
         assert before is not None and before.initial == HOME
+        assert '/recognizer/fixture_estimate' in dict(
+            node.get_publisher_names_and_types_by_node('recognizer', '/'))
         assert node.set_parameters([Parameter('model_path', value=str(other))])[0].successful
         after = node.stand.registration
         assert after is not before and after.initial == elsewhere

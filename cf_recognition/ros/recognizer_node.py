@@ -183,6 +183,8 @@ class RecognizerNode(LifecycleNodeMixin, Node):
                 PoseStamped, settings['fixture_topic'], self._on_fixture, QoSProfile(
                     depth=1, reliability=ReliabilityPolicy.RELIABLE,
                     durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        if stand.registration is not None:
+            self._estimate_pub = self.create_publisher(PoseStamped, '~/fixture_estimate', 10)
         self._diag_timer = self.create_timer(settings['diagnostics_period_s'],
                                              self._publish_diagnostics)
 
@@ -295,7 +297,7 @@ class RecognizerNode(LifecycleNodeMixin, Node):
             throttle_duration_sec=self._warn_throttle_s)
 
     def _publish_estimate(self, estimate: FixturePose) -> None:
-        if self._estimate_pub is None:
+        if self._estimate_pub is None:   # a reload brought the first registration
             self._estimate_pub = self.create_publisher(PoseStamped, '~/fixture_estimate', 10)
         msg = PoseStamped()
         msg.header.stamp = self.get_clock().now().to_msg()

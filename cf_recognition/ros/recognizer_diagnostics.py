@@ -12,7 +12,6 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from cf_recognition.core.pairing import POSE, WRENCH
 from cf_recognition.ros.diagnostics import diagnostic_name, stream_id
 from cf_recognition.ros.ros_convert import key_values
-from cf_recognition.ros.stand_pose import TRAINING_STAND
 
 
 class RateWindow:
@@ -68,13 +67,12 @@ def recognizer_status(node, now_s: float) -> DiagnosticStatus:
         level = DiagnosticStatus.WARN
         message += f'; last model reload failed: {node.last_reload_error}'
     reg = stand.registration
-    fixture_topic = node.fixture_topic or '(no fixture_topic)'
     if engine.fixture_relative and engine.fixture is None:
         level = DiagnosticStatus.WARN
-        message = f'waiting for the fixture pose on {fixture_topic}'
+        message = f"waiting for the fixture pose on {node.fixture_topic or '(no fixture_topic)'}"
         if stand.training_stand is None:
             message += ' (the model records no training stand to assume)'
-    elif stand.assumed and stand.source == TRAINING_STAND:
+    elif stand.assuming_training_stand:
         level = DiagnosticStatus.WARN
         message += f'; {node.no_pose_reason()}: assuming the training stand recorded in the model'
     elif reg is not None and not stand.locked:

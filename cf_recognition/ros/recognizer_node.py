@@ -458,7 +458,7 @@ class RecognizerNode(LifecycleNodeMixin, Node):
         self.last_reload_error = ''
         self.get_logger().info(f'model {old.model_id} -> {engine.model_id} from {engine.path} '
                                f'({", ".join(engine.labels)})')
-        if self.stand.assumed and self.stand.source == 'training stand':
+        if self.stand.assuming_training_stand:
             self._log_assumed_stand()
         if self.active:
             self._start_fixture_wait()

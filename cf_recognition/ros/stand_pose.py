@@ -55,6 +55,11 @@ class StandPose:
         return None if self._engine is None else self._engine.extractor.training_fixture
 
     @property
+    def assuming_training_stand(self) -> bool:
+        """The training stand is in use because no pose came in time."""
+        return self.assumed and self.source == TRAINING_STAND
+
+    @property
     def locked(self) -> bool:
         return self.registration is not None and self.registration.state == LOCKED
 

@@ -31,3 +31,8 @@ class NotFittedError(TrainingError, AttributeError):
     As scikit-learn's ``NotFittedError``, so code written for scikit-learn catches it; a
     ``TrainingError`` too, so code written for this package does.
     """
+
+
+class OutputError(CFRecognitionError):
+    """An output that may not be written (it would replace an input or a file of another
+    kind) or could not be written (permission, full disk, name too long); nothing was lost."""

@@ -26,7 +26,14 @@ from pathlib import Path
 from cf_recognition.cli.argtypes import nonnegative_int, positive_float
 from cf_recognition.errors import CFRecognitionError
 from cf_recognition.io.cdr import stamp_ns
-from cf_recognition.io.outputs import check_leftover_partial, remove_bag
+from cf_recognition.io.outputs import (
+    atomic_file,
+    check_leftover_partial,
+    check_output_file,
+    os_error_reason,
+    remove_bag,
+    starts_with,
+)
 from cf_recognition.names import (
     CF_OUTPUT,
     LABEL_TOPIC,
@@ -299,6 +306,21 @@ def _live(args, model: Path, live_bag: Path, logs: Path) -> tuple[LiveScore, dic
     return score, codes, children.pids, interrupted
 
 
+def check_demo_folder(out: Path) -> None:
+    """Before any work: what the demo replaces in ``out`` (its model and summary of an
+    earlier run) must be of that kind; a file of another kind under those names is refused."""
+    from cf_recognition.core.model_io import is_model_file
+
+    if os.path.lexists(out) and not out.is_dir():
+        raise DemoError(f'--out {out} exists and is not a folder: name a folder for the demo')
+    if not out.is_dir():
+        return
+    check_output_file(out / 'model.npz', [], '--out', kind=is_model_file,
+                      kind_name='a model file (an earlier demo\'s)')
+    check_output_file(out / 'summary.json', [], '--out', kind=starts_with(b'{'),
+                      kind_name='a demo summary')
+
+
 def run(args: argparse.Namespace) -> int:
     from cf_sim_bridge.record import simulate_to_bag
     from cf_sim_bridge.tasks import load_task
@@ -308,8 +330,12 @@ def run(args: argparse.Namespace) -> int:
         args.live_seconds = 20.0 if args.live_seconds is None else args.live_seconds
     out = args.out.resolve()
     logs, plots = out / 'logs', out / 'plots'
-    for folder in (out, logs, plots):
-        folder.mkdir(parents=True, exist_ok=True)
+    check_demo_folder(out)
+    try:
+        for folder in (out, logs, plots):
+            folder.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise DemoError(f'--out {out} cannot be created: {os_error_reason(err)}') from err
     train_bags = [out / f'train_{args.train_task}_seed{seed}' for seed in args.train_seeds]
     if args.live_seed in args.train_seeds:
         raise DemoError(f'--live-seed {args.live_seed} is also a training seed: the live run '
@@ -364,7 +390,8 @@ def run(args: argparse.Namespace) -> int:
         'exit_codes': codes, 'pids': pids, 'interrupted': interrupted,
         'train_bags': [str(b) for b in train_bags], 'live_bag': str(live_bag), 'model': str(model),
     }
-    (out / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
+    with atomic_file(out / 'summary.json', '--out', 'w', encoding='utf-8') as fh:
+        fh.write(json.dumps(summary, indent=2) + '\n')
     if live_bag.exists():
         eval_args = [str(model), str(live_bag)]
         if not args.no_plots:

@@ -19,7 +19,13 @@ import numpy as np
 from cf_recognition.errors import CFRecognitionError, DatasetError
 from cf_recognition.io.bagio import LABEL_TOPIC, POSE_TOPIC, TRUE_WRENCH_TOPIC, WRENCH_TOPIC
 from cf_recognition.io.bagread import open_bag
-from cf_recognition.io.outputs import check_output_path
+from cf_recognition.io.outputs import (
+    PNG_MAGIC,
+    check_name_length,
+    check_output_file,
+    save_figure,
+    starts_with,
+)
 
 HELP = "plot a recording's wrench, pose and ground-truth CFs like the paper's Figure 2 (PNG)"
 
@@ -155,8 +161,10 @@ def plot_run(path: str | Path, out: str | Path, title: str | None = None) -> Pat
     fig.suptitle(title or f'{Path(path).name}: wrench and pose with ground-truth CFs')
     fig.tight_layout(rect=(0, 0.06, 1, 0.97))
     out = Path(out)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
+    try:
+        save_figure(fig, out, '--out')
+    finally:
+        plt.close(fig)
     return out
 
 
@@ -177,6 +185,7 @@ def check_figure_path(out: str | Path, bag: str | Path) -> Path:
     if out.is_dir():
         raise CFRecognitionError(f'--out {out} is a directory: name a file in it, e.g. '
                                  f'{out / "fig2.png"}')
+    check_name_length(out, '--out')
     if out.suffix.lower() not in FIGURE_SUFFIXES:
         raise CFRecognitionError(f'--out {out}: the figure is written as '
                                  f'{"/".join(s[1:] for s in FIGURE_SUFFIXES)}: name a file '
@@ -187,8 +196,15 @@ def check_figure_path(out: str | Path, bag: str | Path) -> Path:
                                  'first')
     if not os.access(folder, os.W_OK):
         raise CFRecognitionError(f'--out {out}: the folder {folder} is not writable')
-    check_output_path(out, [bag])
+    check_output_file(out, [bag], '--out', kind=_figure_kind(out),
+                      kind_name=f'a {out.suffix.lower()[1:]} figure')
     return out
+
+
+def _figure_kind(out: Path):
+    """What an existing figure file of ``out``'s format starts with (the file it may replace)."""
+    prefix = {'.png': PNG_MAGIC, '.pdf': b'%PDF', '.svg': b'<?xml'}[out.suffix.lower()]
+    return starts_with(prefix)
 
 
 def run(args: argparse.Namespace) -> int:

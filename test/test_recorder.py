@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from rosbags.highlevel import AnyReader
 
 from cf_recognition.io.bagio import TYPESTORE
@@ -149,12 +150,26 @@ def test_recorder_keeps_everything_published_before_the_signal(
                 '/recognizer/posterior': n_recognizer}
     with AnyReader([out], default_typestore=TYPESTORE) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}
+        # /diagnostics is a default topic: it holds the recorder's own status at least
+        assert counts.pop('/diagnostics', 0) >= 1, counts
         assert set(counts) == set(expected), counts
         # Everything the node received is in the bag: its own closing count equals the file's.
         closing = re.search(r'closed \S+: (.*)', log.read_text())
         assert closing, log.read_text()
         logged = dict(item.split(': ') for item in closing.group(1).strip().split(', '))
+        logged.pop('/diagnostics', None)
         assert {t: int(n) for t, n in logged.items() if int(n)} == counts
+        # as rosbag2 records: each topic with its publishers' offered QoS from the graph
+        # (this test's publishers: reliable, volatile; discovery carries no history)
+        for conn in reader.connections:
+            if conn.topic in expected:
+                offered = [(q.reliability.name, q.durability.name)
+                           for q in conn.ext.offered_qos_profiles]
+                assert offered and set(offered) == {('RELIABLE', 'VOLATILE')}, (conn.topic,
+                                                                                offered)
+        meta = yaml.safe_load((out / 'metadata.yaml').read_text())
+        assert meta['rosbag2_bagfile_information']['ros_distro'] == (
+            os.environ.get('ROS_DISTRO') or 'jazzy')
         # Reliable topics lose nothing (the bag's own counts), best-effort ones may lose a few
         # in transit on a loaded machine.
         for topic in ('/sim/contact_formation', '/recognizer/contact_formation',
@@ -261,7 +276,8 @@ def test_a_sigkilled_recorder_leaves_a_bag_that_reindex_rebuilds(tmp_path: Path,
         storage = tmp_path / 'recording.partial' / 'recording' / 'recording.mcap'
 
         def all_on_disk() -> bool:
-            return storage.exists() and len(recover(storage.parent).messages) == n
+            return storage.exists() and recover(storage.parent).counts().get(
+                '/sim/contact_formation') == n
         # No close, no signal the recorder could catch: only its periodic flush writes them.
         _wait_for(all_on_disk, 20.0, 'the recorder to flush every message', proc, log)
         proc.send_signal(signal.SIGKILL)
@@ -277,5 +293,6 @@ def test_a_sigkilled_recorder_leaves_a_bag_that_reindex_rebuilds(tmp_path: Path,
                             capture_output=True, text=True, timeout=60)
     assert result.returncode == 0, result.stderr
     with AnyReader([out], default_typestore=TYPESTORE) as reader:
-        texts = [reader.deserialize(raw, c.msgtype).data for c, _, raw in reader.messages()]
+        texts = [reader.deserialize(raw, c.msgtype).data for c, _, raw in reader.messages()
+                 if c.topic == '/sim/contact_formation']
     assert texts == [f'cf {k}' for k in range(n)]

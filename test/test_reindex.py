@@ -14,6 +14,7 @@ import textwrap
 from pathlib import Path
 
 import pytest
+import yaml
 from rosbags.highlevel import AnyReader
 
 from cf_recognition.cli import main as cli_main
@@ -173,6 +174,11 @@ def test_a_full_disk_is_one_clear_error_and_the_bag_so_far_stays_readable(tmp_pa
     with pytest.raises(DatasetError, match='disk is full'):
         bag.close()
     assert not (tmp_path / 'run').exists() and (tmp_path / 'run.partial').is_dir()
+    # the flushed messages are a readable bag under the .partial name, its metadata theirs
+    partial = tmp_path / 'run.partial' / 'run'
+    assert len(load_dataset(partial).labels) == flushed // 3
+    meta = yaml.safe_load((partial / 'metadata.yaml').read_text())
+    assert meta['rosbag2_bagfile_information']['message_count'] == flushed
     out, found = reindex(tmp_path / 'run.partial')
-    assert len(found.messages) == flushed and found.truncated
+    assert len(found.messages) == flushed
     assert len(load_dataset(out).labels) == flushed // 3

@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import os
 import sys
 from pathlib import Path
 from typing import TextIO
@@ -31,6 +32,7 @@ from cf_recognition.cli.trainer import (
     vocabulary_of,
 )
 from cf_recognition.errors import CFRecognitionError
+from cf_recognition.io.outputs import atomic_file, check_output_file, starts_with
 from cf_recognition.names import DEFAULT_DWELL_TIME_S, OTHER, SMOOTHING_CHOICES, UNKNOWN
 
 HELP = 'evaluate a model on rosbag2 recordings: CSR, confusion matrix, Figures 4 and 5'
@@ -88,13 +90,16 @@ def predict_dataset(model, dataset, smoothing: str = 'none', dwell_time_s: float
 def write_predictions(path: Path, dataset, predicted: np.ndarray) -> None:
     """``stamp_ns,true,predicted`` per sample (bag after bag, in stamp order) into ``path``."""
     order = np.lexsort((dataset.stamps_ns, dataset.source))
-    tmp = path.with_name(path.name + '.partial')
-    with open(tmp, 'w', newline='') as f:
+    with atomic_file(path, '--predictions', 'w', newline='', encoding='utf-8') as f:
         writer = csv.writer(f)
-        writer.writerow(['stamp_ns', 'true', 'predicted'])
+        writer.writerow(PREDICTIONS_HEADER)
         writer.writerows(zip(dataset.stamps_ns[order].tolist(), dataset.labels[order].tolist(),
                              predicted[order].tolist()))
-    tmp.replace(path)
+
+
+#: the first row of a predictions file (what --predictions may replace starts with it)
+PREDICTIONS_HEADER = ('stamp_ns', 'true', 'predicted')
+is_predictions_file = starts_with(','.join(PREDICTIONS_HEADER).encode())
 
 
 def summarise(truth: np.ndarray, predicted: np.ndarray, labels: tuple[str, ...],
@@ -281,11 +286,18 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
     if args.fig5_cf is not None and args.fig5_cf not in model.labels:
         raise CFRecognitionError(f'--fig5-cf {args.fig5_cf!r} is not a CF of the model: '
                                  f'{", ".join(model.labels)}')
+    inputs = [p for p in (*args.bags, args.model, *(args.labels or [])) if os.path.lexists(p)]
+    if args.predictions is not None:
+        check_output_file(args.predictions, inputs, '--predictions', kind=is_predictions_file,
+                          kind_name='a predictions file (stamp_ns,true,predicted)')
     if args.plots is not None:
-        writable_directory(args.plots, [*args.bags, args.model], '--plots')
+        writable_directory(args.plots, inputs, '--plots')
     trained_on = model.metadata.get('sources') or []
-    overlaps = overlap_warnings([('training', trained_on if isinstance(trained_on, list)
-                                  else []), ('test', args.bags)], [('training', 'test')])
+    # only paths can be compared with the test bags (a hand-edited model may hold anything)
+    trained_on = [s for s in trained_on if isinstance(s, str) and '\0' not in s] \
+        if isinstance(trained_on, list) else []
+    overlaps = overlap_warnings([('training', trained_on), ('test', args.bags)],
+                                [('training', 'test')])
     print_warnings(overlaps)
     label_kwargs = resolve_labels(args.labels, len(args.bags))
     progress = StderrProgress() if sys.stderr.isatty() or not args.json else False

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
 import sys
 from collections.abc import Sequence
@@ -33,6 +34,8 @@ from typing import TextIO
 import numpy as np
 
 from cf_recognition.errors import CFRecognitionError, DatasetError, FeatureError
+from cf_recognition.io.outputs import atomic_file, check_output_file, is_png, starts_with
+from cf_recognition.names import OTHER, UNKNOWN
 
 HELP = 'propose the segmentation of a recording with a known CF sequence (forced alignment)'
 
@@ -50,6 +53,12 @@ def parse_sequence(text: str) -> list[str]:
     if not names:
         raise CFRecognitionError('--sequence is empty: give the CFs in the order the recording '
                                  'visits them, e.g. "fs v-f fs"')
+    reserved = sorted({name for name in names if name in (OTHER, UNKNOWN)})
+    if reserved:
+        raise CFRecognitionError(
+            f'--sequence names {", ".join(map(repr, reserved))}: {OTHER!r} marks transitions '
+            f'and {UNKNOWN!r} rejected samples, neither is a CF train can learn; name the CFs '
+            'the recording visits')
     return names
 
 
@@ -278,10 +287,33 @@ def write_segmentation(path: Path, labelling: Labelling, header: Sequence[str] =
                      f'{segments[k + 1][2]}, confidence {conf:.3f}')
     lines += [f'{start:.6f},{end:.6f},{cf}' for start, end, cf in segments]
     path = Path(path)
-    tmp = path.with_name(f'.{path.name}.tmp')
-    tmp.write_text('\n'.join(lines) + '\n', encoding='utf-8')
-    tmp.replace(path)
+    with atomic_file(path, '--out', 'w', encoding='utf-8') as fh:
+        fh.write('\n'.join(lines) + '\n')
     return path
+
+
+#: the first line of a segmentation file label writes (what --out may replace)
+SEGMENTATION_HEADER = 'start,end,cf'
+is_segmentation_file = starts_with(SEGMENTATION_HEADER.encode())
+
+
+def check_outputs(args) -> Path | None:
+    """Before any work: --out and the PNG (None with --no-plot) may replace no input and no
+    file of another kind, and must be writable names (see io.outputs)."""
+    inputs = [p for p in (args.bag, args.model) if p is not None]
+    check_output_file(args.out, inputs, '--out', kind=is_segmentation_file,
+                      kind_name='a segmentation file (start,end,cf)')
+    if args.no_plot:
+        return None
+    png = Path(args.plot) if args.plot is not None else Path(args.out).with_suffix('.png')
+    option = '--plot' if args.plot is not None else '--plot (OUT with .png)'
+    if png.suffix.lower() != '.png':
+        raise CFRecognitionError(f'{option} {png}: the plot is a PNG: name a file ending in '
+                                 '.png')
+    if os.path.abspath(png) == os.path.abspath(args.out):
+        raise CFRecognitionError(f'{option} {png} is also --out: name another file')
+    check_output_file(png, [*inputs, args.out], option, kind=is_png, kind_name='a PNG')
+    return png
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -344,8 +376,7 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
     sequence = parse_sequence(args.sequence)
     if not 0.0 <= args.min_fit <= 1.0:
         raise CFRecognitionError(f'--min-fit must be in [0, 1], got {args.min_fit}')
-    if args.out.is_dir():
-        raise CFRecognitionError(f'--out {args.out} is a directory: name a .csv file')
+    png = check_outputs(args)
     model = load_model(args.model) if args.model is not None else None
     from cf_recognition.cli.trainer import parse_fixture_pose
 
@@ -371,14 +402,13 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
               f'from {source}, {labelling.rounds_run} re-estimation round(s), minimum duration '
               f'{args.min_duration_s:g} s']
     written = [write_segmentation(args.out, labelling, header)]
-    if not args.no_plot:
+    if png is not None:
         from cf_recognition.cli import plots
         from cf_recognition.core.features import FeatureExtractor
 
         ds = dataset.subset(labelling.order)
         X = FeatureExtractor.fitted(ds.quaternion).transform(ds.wrench, ds.position,
                                                              ds.quaternion)
-        png = args.plot or args.out.with_suffix('.png')
         written.append(plots.figure2_segmentation(
             png, labelling.time_s, X, labelling.segments(), labelling.boundary_confidence,
             truth=None if comparison is None else truth,

@@ -16,6 +16,8 @@ matplotlib.use('Agg')
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from cf_recognition.io.outputs import save_figure  # noqa: E402
+
 #: axis labels of the 12 features, in FEATURE_NAMES order
 SIGNAL_LABELS = {
     'fx_n': '$f_x$ (N)', 'fy_n': '$f_y$ (N)', 'fz_n': '$f_z$ (N)',
@@ -90,8 +92,10 @@ def figure4_cf_outputs(path: str | Path, time_s: np.ndarray, truth: np.ndarray,
                  fontsize=10)
     fig.tight_layout()
     path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        save_figure(fig, path, 'the figure')
+    finally:
+        plt.close(fig)
     return path
 
 
@@ -175,8 +179,10 @@ def figure5_histograms(path: str | Path, features: np.ndarray, classifier, cf: s
                  fontsize=10)
     fig.tight_layout()
     path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        save_figure(fig, path, 'the figure')
+    finally:
+        plt.close(fig)
     return path
 
 
@@ -264,6 +270,8 @@ def figure2_segmentation(path: str | Path, time_s: np.ndarray, features: np.ndar
     fig.suptitle(title or 'proposed segmentation over wrench and pose', fontsize=10)
     fig.tight_layout(rect=(0, 0.06, 1, 0.97))
     path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        save_figure(fig, path, 'the figure')
+    finally:
+        plt.close(fig)
     return path

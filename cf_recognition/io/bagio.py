@@ -22,6 +22,7 @@ import contextlib
 import errno
 import os
 import shutil
+import sqlite3
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -34,6 +35,7 @@ from rosbags.interfaces import (
     QosTime,
 )
 from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.rosbag2.metadata import dump_qos_v9
 from rosbags.rosbag2.storage_mcap import McapWriter
 from rosbags.rosbag2.storage_sqlite3 import Sqlite3Writer
 from rosbags.typesys import Stores, get_typestore
@@ -41,9 +43,12 @@ from rosbags.typesys import Stores, get_typestore
 from cf_recognition.errors import DatasetError
 from cf_recognition.io.cdr import split_ns
 from cf_recognition.io.outputs import (
+    SPACE_RESERVE,
     check_leftover_partial,
+    check_name_length,
     check_output_path,
     check_replaceable,
+    os_error_reason,
     remove_bag,
 )
 from cf_recognition.names import (
@@ -71,6 +76,8 @@ FIXTURE_TOPIC = BAG_FIXTURE_TOPIC
 TRUE_WRENCH_TOPIC = '/sim/true_wrench'
 
 STORAGES = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
+#: the storage file's suffix per storage
+STORAGE_SUFFIXES = {'mcap': 'mcap', 'sqlite3': 'db3'}
 
 
 def offered_qos(transient_local: bool = False, depth: int = 10, reliable: bool = True) -> Qos:
@@ -87,6 +94,11 @@ LATCHED_QOS = (offered_qos(transient_local=True, depth=1),)
 
 #: default longest span of log time held in memory before it is written out (s)
 FLUSH_PERIOD_S = 0.5
+
+#: bytes of the file of zeros (outputs.SPACE_RESERVE) kept in a bag being written and
+#: deleted when it is closed: the room its end and metadata.yaml need even when the disk
+#: fills up while it records
+SPACE_RESERVE_BYTES = 64 * 1024
 
 _Time = TYPESTORE.types['builtin_interfaces/msg/Time']
 _Header = TYPESTORE.types['std_msgs/msg/Header']
@@ -130,13 +142,36 @@ def label_cdr(label: str) -> bytes:
     return bytes(TYPESTORE.serialize_cdr(_String(data=str(label)), LABEL_TYPE))
 
 
+def ros_distro() -> str:
+    """The ROS distribution a bag's metadata names: ``ROS_DISTRO`` of the environment (set
+    by a sourced ROS 2), else the one the embedded default installs."""
+    return os.environ.get('ROS_DISTRO', '').strip() or 'jazzy'
+
+
+def _with_distro(metadata: str) -> str:
+    """rosbags' serialised metadata with the ROS distribution instead of 'rosbags'."""
+    return metadata.replace('ros_distro: rosbags', f'ros_distro: {ros_distro()}')
+
+
+#: an mcap's end without a summary: DataEnd (crc 0), Footer (no summary: readers scan the
+#: file), the magic. What a recording stopped by a failed write is finished with.
+_MCAP_END = (b'\x0f' + (4).to_bytes(8, 'little') + b'\0' * 4
+             + b'\x02' + (20).to_bytes(8, 'little') + b'\0' * 20 + b'\x89MCAP0\r\n')
+
+
 class _FlushingMcapWriter(McapWriter):
     """rosbags' mcap storage whose open chunk can be written out at any time.
 
     A chunk is a self-contained record (its schemas, channels and messages): a reader that
     scans the file recovers every chunk written before a crash. ``fsync`` after each chunk
-    keeps them through a power cut as well as a killed process.
+    keeps them through a power cut as well as a killed process. ``flushed_bytes`` is the
+    length of the file known to be on disk (what :meth:`finish_flushed` keeps).
     """
+
+    def __init__(self, path: Path, compression) -> None:
+        super().__init__(path, compression)
+        self.bio.flush()
+        self.flushed_bytes = self.bio.tell()
 
     def has_unflushed(self) -> bool:
         return bool(self.chunk.msgs)
@@ -150,6 +185,29 @@ class _FlushingMcapWriter(McapWriter):
             self.close_chunk()
         self.bio.flush()
         os.fsync(self.bio.fileno())
+        self.flushed_bytes = self.bio.tell()
+
+    def close(self, version: int, metadata: str) -> None:
+        super().close(version, _with_distro(metadata))
+
+    def finish_flushed(self) -> bool:
+        """After a failed write: cut the file back to what was flushed and end it there
+        (readers scan a file without summary); True when the end could be written. The
+        buffered rest is dropped, never written after the end."""
+        fd = self.bio.fileno()
+        try:
+            os.ftruncate(fd, self.flushed_bytes)
+            os.pwrite(fd, _MCAP_END, self.flushed_bytes)
+            os.fsync(fd)
+            ended = True
+        except OSError:
+            with contextlib.suppress(OSError):
+                os.ftruncate(fd, self.flushed_bytes)
+            ended = False
+        os.close(fd)               # the buffer's flush in close() then fails: nothing after
+        with contextlib.suppress(OSError, ValueError):
+            self.bio.close()
+        return ended
 
 
 class _CommittingSqlite3Writer(Sqlite3Writer):
@@ -158,6 +216,21 @@ class _CommittingSqlite3Writer(Sqlite3Writer):
     def __init__(self, path: Path, compression) -> None:
         super().__init__(path, compression)
         self._since_ns: int | None = None
+
+    def close(self, version: int, metadata: str) -> None:
+        super().close(version, _with_distro(metadata))
+
+    def finish_flushed(self) -> bool:
+        """After a failed write: roll back what was not committed (the database then holds
+        exactly the flushed messages) and close it; True when it closed cleanly."""
+        try:
+            self.conn.rollback()
+            self.conn.close()
+            return True
+        except sqlite3.Error:
+            with contextlib.suppress(sqlite3.Error):
+                self.conn.close()
+            return False
 
     def write(self, connection, timestamp: int, data: bytes | memoryview) -> None:
         super().write(connection, timestamp, data)
@@ -176,10 +249,58 @@ class _CommittingSqlite3Writer(Sqlite3Writer):
 
 
 class _FlushableWriter(Writer):
-    """rosbags' ``Writer`` with the flushable storages (its ``STORAGE_PLUGINS`` hook)."""
+    """rosbags' ``Writer`` with the flushable storages (its ``STORAGE_PLUGINS`` hook), whose
+    metadata names the ROS distribution (:func:`ros_distro`) as rosbag2's does."""
 
     STORAGE_PLUGINS = {StoragePlugin.SQLITE3: _CommittingSqlite3Writer,
                        StoragePlugin.MCAP: _FlushingMcapWriter}
+
+    def close(self) -> None:
+        super().close()
+        text = self.metapath.read_text(encoding='utf-8')
+        tmp = self.metapath.with_suffix('.yaml.tmp')
+        tmp.write_text(_with_distro(text), encoding='utf-8')
+        tmp.replace(self.metapath)
+
+    def flushed_metadata(self, counts: dict[int, int], start_ns: int, end_ns: int) -> str:
+        """metadata.yaml text of the messages ``counts`` (connection id -> count) spanning
+        ``start_ns``..``end_ns``: what a recording stopped by a failed write holds."""
+        import io
+
+        from ruamel.yaml import YAML
+
+        storage = self.storage
+        assert storage is not None
+        total = sum(counts.values())
+        duration = max(0, end_ns - start_ns) if total else 0
+        start = start_ns if total else 0
+        name = storage.path.name
+        info = {
+            'version': self.version,
+            'storage_identifier': self.storage_plugin.name.lower(),
+            'relative_file_paths': [name],
+            'duration': {'nanoseconds': duration},
+            'starting_time': {'nanoseconds_since_epoch': start},
+            'message_count': total,
+            'topics_with_message_count': [
+                {'topic_metadata': {'name': c.topic, 'type': c.msgtype,
+                                    'serialization_format': c.ext.serialization_format,
+                                    'offered_qos_profiles': dump_qos_v9(
+                                        c.ext.offered_qos_profiles),
+                                    'type_description_hash': c.digest},
+                 'message_count': counts.get(c.id, 0)}
+                for c in self.connections],
+            'compression_format': '', 'compression_mode': '',
+            'files': [{'path': name, 'starting_time': {'nanoseconds_since_epoch': start},
+                       'duration': {'nanoseconds': duration}, 'message_count': total}],
+            'custom_data': None,
+            'ros_distro': ros_distro(),
+        }
+        yaml = YAML(typ='safe')
+        yaml.default_flow_style = False
+        stream = io.StringIO()
+        yaml.dump({'rosbag2_bagfile_information': info}, stream)
+        return stream.getvalue()
 
 
 class BagWriter:
@@ -211,16 +332,42 @@ class BagWriter:
         self.partial_root = (Path(staging) if staging is not None
                              else self.path.with_name(self.path.name + '.partial'))
         self.partial = self.partial_root / self.path.name
+        # the longest names written: the staging folder and the storage file's journal
+        check_name_length(self.path, 'the bag', max(
+            len(os.fsencode(self.partial_root.name)) - len(os.fsencode(self.path.name)),
+            len(f'.{STORAGE_SUFFIXES[storage]}-journal')))
         check_output_path(self.path, [])      # never inside another recording
         check_replaceable(self.path, overwrite)
         #: True when --overwrite discarded an unfinished recording left at partial_root
         self.discarded_partial = check_leftover_partial(self.partial_root, self.path.name,
                                                         overwrite)
-        self.partial_root.mkdir(parents=True)
+        try:
+            self.partial_root.mkdir(parents=True)
+        except OSError as err:
+            raise DatasetError(f'cannot create the bag {self.path}: cannot create '
+                               f'{self.partial_root}: {os_error_reason(err)}') from err
         self._writer = _FlushableWriter(self.partial, version=9,
                                         storage_plugin=STORAGES[storage])
-        self._writer.open()
+        try:
+            self._writer.open()
+        except (OSError, sqlite3.Error) as err:
+            shutil.rmtree(self.partial_root, ignore_errors=True)
+            reason = os_error_reason(err) if isinstance(err, OSError) else str(err)
+            raise DatasetError(f'cannot create the bag {self.path}: {reason}') from err
         self._storage = self._writer.storage
+        self._reserve = self.partial / SPACE_RESERVE
+        try:
+            with open(self._reserve, 'wb') as fh:
+                fh.write(b'\0' * SPACE_RESERVE_BYTES)
+                fh.flush()
+                os.fsync(fh.fileno())
+        except OSError as err:
+            self._writer.abort()
+            shutil.rmtree(self.partial_root, ignore_errors=True)
+            raise DatasetError(f'cannot create the bag {self.path}: '
+                               f'{os_error_reason(err)}') from err
+        self._flushed_counts: dict[int, int] = {}
+        self._flushed_span = (0, 0)
         self._connections: dict[str, object] = {}
         self._overwrite = overwrite
         self.counts: dict[str, int] = {}
@@ -228,6 +375,9 @@ class BagWriter:
         self.flushed = 0
         #: the DatasetError of the first failed write (the writer is dead after it)
         self.failure: DatasetError | None = None
+        self.failure_reason = ''
+        #: after a failed write: whether the flushed messages were kept as a readable bag
+        self.finished_partial = False
         self.closed = False
 
     def connection(self, topic: str, msgtype: str, qos: Sequence[Qos] = (),
@@ -265,20 +415,64 @@ class BagWriter:
         with self._io_errors():
             self._storage.flush()
         self.flushed = self.written
+        self._flushed_counts = dict(self._writer.counts)
+        self._flushed_span = (self._writer.min_timestamp, self._writer.max_timestamp)
 
     @contextlib.contextmanager
     def _io_errors(self):
         """Turn an OSError of the storage into the writer's one DatasetError (kept as failure)."""
         try:
             yield
-        except OSError as err:
-            what = ('the disk is full' if err.errno in (errno.ENOSPC, errno.EDQUOT)
-                    else f'write failed: {err.strerror or err}')
+        except (OSError, sqlite3.Error) as err:
+            # sqlite3 says 'database or disk is full' as an OperationalError
+            full = (isinstance(err, OSError) and err.errno in (errno.ENOSPC, errno.EDQUOT)) \
+                or 'full' in str(err)
+            self.failure_reason = 'the disk is full' if full else (
+                f'write failed: {os_error_reason(err)}' if isinstance(err, OSError)
+                else f'write failed: {err}')
             self.failure = DatasetError(
-                f'cannot write {self.partial}: {what}; recording stopped. The {self.flushed} '
-                f'message(s) flushed before stay in {self.partial_root}: '
+                f'cannot write {self.partial}: {self.failure_reason}; recording stopped. The '
+                f'{self.flushed} message(s) flushed before stay in {self.partial_root}: '
                 f'`cf-recognition reindex {self.partial_root}` makes them a readable bag')
             raise self.failure from err
+
+    def _finish_failed(self) -> None:
+        """After a failed write: keep exactly the flushed messages, readable, in
+        ``<path>.partial/`` with a metadata.yaml that lists them; the failure's message says
+        what was kept (or, when even that could not be written, how to recover it)."""
+        self._release_reserve()
+        ended = self._storage.finish_flushed()
+        written = False
+        if ended:
+            start_ns, end_ns = self._flushed_span
+            text = self._writer.flushed_metadata(self._flushed_counts, start_ns, end_ns)
+            try:
+                tmp = self.partial / 'metadata.yaml.tmp'
+                tmp.write_text(text, encoding='utf-8')
+                tmp.replace(self.partial / 'metadata.yaml')
+                written = True
+            except OSError:
+                with contextlib.suppress(OSError):
+                    (self.partial / 'metadata.yaml.tmp').unlink()
+        self._writer.storage = None
+        lost = self.written - self.flushed
+        if written:
+            text = (f'cannot write {self.partial}: {self.failure_reason}; recording stopped. '
+                    f'The {self.flushed} message(s) flushed before are kept as a readable, '
+                    f'incomplete bag in {self.partial} ({lost} not yet flushed were lost); '
+                    'its metadata.yaml lists them')
+        else:
+            text = (f'cannot write {self.partial}: {self.failure_reason}; recording stopped. '
+                    f'The {self.flushed} message(s) flushed before stay in '
+                    f'{self.partial_root} (no room for its metadata): free space, then '
+                    f'`cf-recognition reindex {self.partial_root}` makes them a readable bag')
+        self.finished_partial = written
+        assert self.failure is not None
+        self.failure.args = (text,)      # the error already raised says what was kept
+
+    def _release_reserve(self) -> None:
+        with contextlib.suppress(OSError):
+            self._reserve.unlink()
 
     def write_fri_sample(self, stamp_ns: int, wrench: Sequence[float], position: Sequence[float],
                          quaternion_xyzw: Sequence[float], label: str | None = None, *,
@@ -306,11 +500,9 @@ class BagWriter:
             return self.path
         if self.failure is not None:
             self.closed = True
-            try:
-                self._writer.abort()
-            except OSError:
-                pass
+            self._finish_failed()
             raise self.failure
+        self._release_reserve()
         with self._io_errors():
             self._writer.close()
         self.closed = True
@@ -324,6 +516,7 @@ class BagWriter:
         """Finish the bag but leave it where it is, ``<path>.partial/<name>`` (a run stopped
         before its end: readable, and never mistaken for a finished recording); returns it."""
         if not self.closed:
+            self._release_reserve()
             self._writer.close()
             self.closed = True
         return self.partial
@@ -345,7 +538,9 @@ class BagWriter:
             # An interrupted recording keeps what it has: close it so it stays readable.
             self.close()
         elif self.failure is not None:
-            # A failed write: keep the bag so far for reindex instead of deleting it.
-            self.closed = True
+            # A failed write: keep the bag so far (readable when there is room for it)
+            if not self.closed:
+                self.closed = True
+                self._finish_failed()
         else:
             self.abort()

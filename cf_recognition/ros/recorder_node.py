@@ -5,8 +5,11 @@ and writes each message through ``bagio.BagWriter`` with its receive time on the
 as the bag log time, so the trainer's zero-order hold of labels works on live recordings too.
 
 Topics (parameter ``topics``, names relative to the node's namespace): by default the wrench,
-pose and ground-truth CF streams and the recognizer's outputs; a topic nobody publishes is
-simply absent from the bag. Entries ``name`` of a known topic or ``name:pkg/msg/Type`` are
+pose and ground-truth CF streams, the stand's pose (``sim/fixture_pose``, latched), the
+recognizer's outputs and ``/diagnostics``; a topic nobody publishes is simply absent from the
+bag. Each topic is recorded with the QoS profiles its publishers offer (``offered_qos_profiles``
+in metadata.yaml, as rosbag2 records them), and the metadata names the ROS distribution
+(``ROS_DISTRO``, else jazzy). Entries ``name`` of a known topic or ``name:pkg/msg/Type`` are
 subscribed at start; other names are subscribed once they appear in the ROS graph with one type.
 Wrench and pose (parameter ``sensor_topics``) use a sensor-data QoS (best effort), the rest a
 reliable one.
@@ -17,8 +20,9 @@ exits. What it received is written out at least every ``flush_period_s`` (a time
 writer's own span rule, see :mod:`cf_recognition.io.bagio`), so after a SIGKILL, an OOM kill or
 a power cut ``cf-recognition reindex <output_path>.partial`` rebuilds everything but the last
 ``flush_period_s``. A failed write (a full disk) is logged once as an error; the recorder then
-drops and counts what arrives, keeps the bag so far in ``<output_path>.partial/`` and exits
-with status 1.
+drops and counts what arrives, keeps every message it flushed as a readable bag in
+``<output_path>.partial/`` (its metadata.yaml lists exactly those), says so in its log and on
+``/diagnostics`` (level ERROR) and, when stopped, exits with status 1.
 
 Managed (``-p managed:=true``): a lifecycle node; *configure* checks the parameters (FAILURE
 with the reason if they are bad), *activate* opens a bag and subscribes,
@@ -35,12 +39,21 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNodeMixin, LifecycleState, TransitionCallbackReturn
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
+from rosbags.interfaces import (
+    Qos,
+    QosDurability,
+    QosHistory,
+    QosLiveliness,
+    QosReliability,
+    QosTime,
+)
 
 from cf_recognition.errors import CFRecognitionError
 from cf_recognition.io.bagio import FLUSH_PERIOD_S, STORAGES, BagWriter
@@ -54,6 +67,7 @@ from cf_recognition.names import (
     RECOGNIZER_NODE,
     WRENCH_TOPIC,
 )
+from cf_recognition.ros.diagnostics import diagnostic_name
 from cf_recognition.ros.lifecycle import refuse_out_of_order
 from cf_recognition.ros.node_params import check_overrides, init_rclpy
 from cf_recognition.ros.params_files import warn_foreign_params_files
@@ -69,13 +83,41 @@ KNOWN_TOPIC_TYPES = {
     f'{RECOGNIZER_NODE}/{POSTERIOR_OUTPUT}': 'diagnostic_msgs/msg/DiagnosticArray',
     f'{RECOGNIZER_NODE}/{LOG_LIKELIHOODS_OUTPUT}': 'diagnostic_msgs/msg/DiagnosticArray',
 }
-DEFAULT_TOPICS = list(KNOWN_TOPIC_TYPES)
+#: the ROS-wide status topic (absolute: diagnostic_updater publishes there in any namespace)
+DIAGNOSTICS_TOPIC = '/diagnostics'
+KNOWN_TOPIC_TYPES[DIAGNOSTICS_TOPIC.lstrip('/')] = 'diagnostic_msgs/msg/DiagnosticArray'
+DEFAULT_TOPICS = [name for name in KNOWN_TOPIC_TYPES if name != DIAGNOSTICS_TOPIC.lstrip('/')] \
+    + [DIAGNOSTICS_TOPIC]
 DEFAULT_SENSOR_TOPICS = [WRENCH_TOPIC, POSE_TOPIC]
 #: topics published once and latched (transient local): subscribed the same way, so a recorder
 #: started after the publisher still gets the last message
 LATCHED_TOPICS = {FIXTURE_TOPIC}
 
-#: longest wait in the executor before the stop flag is looked at again
+#: period of the recorder's /diagnostics status (s)
+DIAGNOSTICS_PERIOD_S = 1.0
+
+
+def _qos_time(duration) -> QosTime:
+    """A QoS duration as rosbag2 records it (infinite: the largest sec and nsec)."""
+    ns = int(duration.nanoseconds)
+    if ns < 0 or ns >= 2**63 - 1 or ns // 1_000_000_000 > 2**31 - 1:
+        return QosTime(2**31 - 1, 2**32 - 1)
+    sec, nsec = divmod(ns, 1_000_000_000)
+    return QosTime(sec, nsec)
+
+
+def recorded_qos(profile) -> Qos:
+    """An rclpy QoSProfile (a publisher's, from the graph) as a rosbags Qos (metadata.yaml's
+    ``offered_qos_profiles`` entry, as rosbag2 records it)."""
+    def member(enum, policy):
+        return getattr(enum, policy.name, enum.UNKNOWN)
+
+    return Qos(member(QosHistory, profile.history), int(profile.depth),
+               member(QosReliability, profile.reliability),
+               member(QosDurability, profile.durability), _qos_time(profile.deadline),
+               _qos_time(profile.lifespan), member(QosLiveliness, profile.liveliness),
+               _qos_time(profile.liveliness_lease_duration),
+               bool(profile.avoid_ros_namespace_conventions))
 
 
 def message_class(msgtype: str):
@@ -135,6 +177,8 @@ class RecorderNode(LifecycleNodeMixin, Node):
         self.last_transition_error = ''
         LifecycleNodeMixin.__init__(self, enable_communication_interface=self.managed)
         refuse_out_of_order(self)
+        self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
+        self._diag_timer = self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
         if self.managed:
             self.get_logger().info('managed: unconfigured, waiting for the configure transition')
         else:
@@ -299,14 +343,27 @@ class RecorderNode(LifecycleNodeMixin, Node):
     def _on_message(self, topic: str, msgtype: str, cdr: bytes) -> None:
         if self._writer is None or self._writer.closed:
             return
+        qos = () if self.message_counts[topic] else self._offered_qos(topic)
         try:
-            self._writer.write(topic, msgtype, self.get_clock().now().nanoseconds, cdr)
+            self._writer.write(topic, msgtype, self.get_clock().now().nanoseconds, cdr,
+                               qos=qos)
         except (OSError, CFRecognitionError) as err:
             self._write_failed(topic, err)
             return
         self.message_counts[topic] += 1
         if self.message_counts[topic] == 1:
             self.get_logger().info(f'first message on {topic}')
+
+    def _offered_qos(self, topic: str) -> list[Qos]:
+        """The QoS profiles the topic's publishers offer (the graph's view when its first
+        message arrives): what the bag records and a player offers it with again."""
+        try:
+            return [recorded_qos(info.qos_profile)
+                    for info in self.get_publishers_info_by_topic(topic)]
+        except Exception as err:  # noqa: BLE001 - a graph query must not lose the message
+            self.get_logger().warning(f'cannot read the QoS of the publishers of {topic}: '
+                                      f'{err}; recorded without it', throttle_duration_sec=30.0)
+            return []
 
     def _flush(self) -> None:
         """Write out what arrived since the last flush (a stream that stopped included)."""
@@ -318,11 +375,44 @@ class RecorderNode(LifecycleNodeMixin, Node):
         except (OSError, CFRecognitionError) as err:
             self._write_failed('', err)
 
+    def diagnostic_status(self) -> DiagnosticStatus:
+        """The recording's health: OK while it records, ERROR once a write failed (what was
+        kept and where), as one DiagnosticStatus for /diagnostics."""
+        writer = self._writer
+        failure = writer.failure if writer is not None else None
+        if failure is not None:
+            level, message = DiagnosticStatus.ERROR, f'recording stopped: {failure}'
+        elif writer is None or writer.closed:
+            level, message = DiagnosticStatus.OK, 'not recording'
+        else:
+            level, message = DiagnosticStatus.OK, 'recording'
+        values = {'output_path': str(self.output_path or ''),
+                  'storage': str((self._config or {}).get('storage', '')),
+                  'messages': str(self.total_messages),
+                  'flushed': str(writer.flushed if writer is not None else 0),
+                  'dropped': str(self.write_errors)}
+        return DiagnosticStatus(level=level, name=diagnostic_name(self, 'recording'),
+                                message=message, hardware_id=str(self.output_path or ''),
+                                values=[KeyValue(key=k, value=v) for k, v in values.items()])
+
+    def _publish_diagnostics(self) -> None:
+        if self.context.ok():
+            self._diag_pub.publish(DiagnosticArray(status=[self.diagnostic_status()]))
+
     def _write_failed(self, topic: str, err: Exception) -> None:
         """The first failure is an error in full; later drops are counted, warned throttled."""
         self.write_errors += 1
         if self.write_errors == 1:
+            writer = self._writer
+            if writer is not None and writer.failure is not None and not writer.closed:
+                # finish now: the flushed messages become a readable bag under the .partial
+                # name at once, and the error below says so
+                try:
+                    writer.close()
+                except CFRecognitionError as failure:
+                    err = failure
             self.get_logger().error(str(err))
+            self._publish_diagnostics()
         else:
             self.get_logger().warning(
                 f'recording stopped ({self._writer.failure or err}): dropped '

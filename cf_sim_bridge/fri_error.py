@@ -28,8 +28,9 @@ from pathlib import Path
 
 import numpy as np
 
+from cf_recognition.cli.argtypes import seconds
 from cf_recognition.errors import DatasetError
-from cf_recognition.io.bagio import LABEL_TOPIC, TRUE_WRENCH_TOPIC, TYPESTORE, WRENCH_TOPIC
+from cf_recognition.io.bagio import LABEL_TOPIC, TRUE_WRENCH_TOPIC, WRENCH_TOPIC
 from cf_recognition.names import OTHER
 
 HELP = ('error statistics of /fri/wrench against /sim/true_wrench in simulated bags, per CF '
@@ -40,25 +41,23 @@ ALL = 'all'
 def read_pairs(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """One bag: (log times (n,) ns, estimated wrench (n, 6), true wrench (n, 6), labels (n,))
     of the samples that have both wrenches; the label is the last one at or before each."""
-    from rosbags.highlevel import AnyReader, AnyReaderError
-    from rosbags.rosbag2 import ReaderError
+    from cf_recognition.io.bagread import open_bag
     path = Path(path)
     if not path.exists():
         raise DatasetError(f'{path} does not exist: give a rosbag2 directory written by '
                            '`cf-recognition simulate`')
     rows: dict[str, dict[int, object]] = {WRENCH_TOPIC: {}, TRUE_WRENCH_TOPIC: {}, LABEL_TOPIC: {}}
-    try:
-        with AnyReader([path], default_typestore=TYPESTORE) as reader:
-            wanted = [c for c in reader.connections if c.topic in rows]
-            for conn, log_ns, raw in reader.messages(connections=wanted):
-                msg = reader.deserialize(raw, conn.msgtype)
-                if conn.topic == LABEL_TOPIC:
-                    rows[LABEL_TOPIC][log_ns] = msg.data
-                else:
-                    f, t = msg.wrench.force, msg.wrench.torque
-                    rows[conn.topic][log_ns] = (f.x, f.y, f.z, t.x, t.y, t.z)
-    except (AnyReaderError, ReaderError, OSError) as err:
-        raise DatasetError(f'cannot read {path} as a rosbag2: {err}') from err
+    # the package's one way to open a bag: bounded metadata, regular storage files, every
+    # read error one line
+    with open_bag(path) as reader:
+        wanted = [c for c in reader.connections if c.topic in rows]
+        for conn, log_ns, raw in reader.messages(connections=wanted):
+            msg = reader.deserialize(raw, conn.msgtype)
+            if conn.topic == LABEL_TOPIC:
+                rows[LABEL_TOPIC][log_ns] = msg.data
+            else:
+                f, t = msg.wrench.force, msg.wrench.torque
+                rows[conn.topic][log_ns] = (f.x, f.y, f.z, t.x, t.y, t.z)
     for topic in rows:
         if not rows[topic]:
             hint = (' (bags from before the simulator recorded its ground truth: simulate again)'
@@ -185,7 +184,7 @@ def format_table(rows: list[dict], lag_s: float) -> str:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('bags', nargs='+', help='rosbag2 directories from `cf-recognition '
                         'simulate` (with /sim/true_wrench)')
-    parser.add_argument('--lag-s', type=float, default=1.0,
+    parser.add_argument('--lag-s', type=seconds, default=1.0,
                         help='lag of the error autocorrelation (s, default 1)')
     parser.add_argument('--json', action='store_true', help='print the rows as JSON')
 

@@ -182,3 +182,93 @@ def test_a_full_disk_is_one_clear_error_and_the_bag_so_far_stays_readable(tmp_pa
     out, found = reindex(tmp_path / 'run.partial')
     assert len(found.messages) == flushed
     assert len(load_dataset(out).labels) == flushed // 3
+
+
+def test_reindex_keeps_the_recorded_qos(tmp_path: Path):
+    """A latched topic stays reliable, transient local, depth 1 through reindex (both
+    storages): a player offers it as it was recorded."""
+    from cf_recognition.io.bagio import FIXTURE_TOPIC, LATCHED_QOS, POSE_TYPE, pose_cdr
+    for storage in ('mcap', 'sqlite3'):
+        bag = BagWriter(tmp_path / storage, storage=storage)
+        bag.write(FIXTURE_TOPIC, POSE_TYPE, START_NS, pose_cdr(START_NS, [0, 0, 0],
+                                                               [0, 0, 0, 1]), qos=LATCHED_QOS)
+        for k in range(50):
+            _sample(bag, k)
+        out, found = reindex(bag.close())
+        with AnyReader([out], default_typestore=TYPESTORE) as reader:
+            qos = {c.topic: c.ext.offered_qos_profiles for c in reader.connections}
+        assert qos[FIXTURE_TOPIC] == list(LATCHED_QOS), (storage, qos)
+
+
+def test_reindex_refuses_a_bag_whose_writer_is_alive(tmp_path: Path):
+    bag = _write_partial(tmp_path, 'mcap', 120)
+    bag.flush()
+    with pytest.raises(DatasetError, match=f'being written by a live process .process '
+                                           f'{os.getpid()}'):
+        reindex(tmp_path / 'run.partial')
+    assert not (tmp_path / 'run').exists()
+    assert bag.close() == tmp_path / 'run'   # the writer finishes its own bag
+
+
+def test_a_sigkilled_writer_leaves_no_lock(tmp_path: Path):
+    """The lock goes with the process: after a SIGKILL reindex proceeds."""
+    script = _KILLED_WRITER.format(test_dir=str(Path(__file__).parent),
+                                   out=str(tmp_path / 'run'), storage='mcap', n=120)
+    proc = subprocess.run([sys.executable, '-c', script], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr
+    out, found = reindex(tmp_path / 'run.partial')
+    assert out == tmp_path / 'run' and found.messages
+
+
+def test_reindex_tells_damage_inside_a_whole_file_from_a_cut_and_reads_past_it(
+        tmp_path: Path):
+    from cf_recognition.io.reindex import _mcap_summary
+    bag = _write_partial(tmp_path, 'mcap', 400)     # 4 s: a chunk per 0.5 s
+    path = bag.close()
+    storage = path / 'run.mcap'
+    data = bytearray(storage.read_bytes())
+    total = len(_messages(path))
+    chunks, count = _mcap_summary(memoryview(bytes(data)))
+    assert count == total and len(chunks) >= 6
+    offset, _length = sorted(chunks)[2]
+    # the chunk's first inner record claims a length past the end of everything
+    inner = offset + 1 + 8 + 8 + 8 + 8 + 4 + 4 + 8
+    data[inner + 1:inner + 9] = (2**62).to_bytes(8, 'little')
+    storage.write_bytes(bytes(data))
+    found = recover(path)
+    assert not found.truncated and len(found.damaged) == 1, (found.truncated, found.damaged)
+    assert f'byte {offset}' in found.damaged[0]
+    assert found.expected_messages == total
+    kept = [t for t, _, _ in found.messages]
+    # every chunk after the damaged one is there: the last sample's messages included
+    assert max(kept) == START_NS + 399 * PERIOD_NS
+    assert total * 0.6 < len(found.messages) < total
+    out = tmp_path / 'rebuilt'
+    assert cli_main(['reindex', str(path), '-o', str(out)]) == 0
+    assert len(_messages(out)) == len(found.messages)
+
+
+def test_a_leftover_reindexing_folder_gets_advice_that_works(tmp_path: Path, capsys):
+    bag = _write_partial(tmp_path, 'mcap', 60)
+    bag.flush()
+    path = bag.close()
+    staging = tmp_path / 'out.reindexing'
+    (staging / 'out').mkdir(parents=True)
+    assert cli_main(['reindex', str(path), '-o', str(tmp_path / 'out')]) == 2
+    err = capsys.readouterr().err
+    assert f'rm -r {staging}' in err and '--overwrite' not in err
+    assert len(err.strip().splitlines()) == 1
+    import shutil
+    shutil.rmtree(staging)
+    assert cli_main(['reindex', str(path), '-o', str(tmp_path / 'out')]) == 0
+
+
+def test_reindex_output_into_its_input_or_an_impossible_place_is_one_line(tmp_path: Path,
+                                                                           capsys):
+    path = _write_partial(tmp_path, 'mcap', 60).close()
+    for output in (path / 'inside', Path('/proc/x'), tmp_path / ('n' * 250)):
+        assert cli_main(['reindex', str(path), '-o', str(output)]) == 2, output
+        err = capsys.readouterr().err
+        assert len(err.strip().splitlines()) == 1 and 'Traceback' not in err, err
+    assert sorted(p.name for p in path.iterdir()) == ['metadata.yaml', 'run.mcap']

@@ -67,14 +67,19 @@ def _qos_text(qos) -> str:
 
 def bag_info(path: str | Path) -> BagInfo:
     """Read ``path`` (a rosbag2 directory); DatasetError if it is not a readable one."""
-    from cf_recognition.io.bagread import open_bag
+    from cf_recognition.io.bagread import check_bag_files, open_bag
+    from cf_recognition.io.outputs import os_error_reason
 
     path = Path(path)
     if not path.is_dir():
         raise DatasetError(f'{path} is not a rosbag2 directory')
-    meta = _metadata(path)
-    files = [str(f) for f in meta.get('relative_file_paths') or []]
-    size = sum((path / f).stat().st_size for f in files if (path / f).is_file())
+    try:
+        check_bag_files(path)      # the metadata's schema first: its values are used below
+        meta = _metadata(path)
+        files = [str(f) for f in meta.get('relative_file_paths') or []]
+        size = sum((path / f).stat().st_size for f in files if (path / f).is_file())
+    except OSError as err:
+        raise DatasetError(f'cannot read bag {path}: {os_error_reason(err)}') from err
     with open_bag(path) as reader:
         times: dict[str, list[int]] = {c.topic: [] for c in reader.connections}
         types = {c.topic: c.msgtype for c in reader.connections}

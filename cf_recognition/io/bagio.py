@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import fcntl
 import os
 import shutil
 import sqlite3
@@ -356,12 +357,19 @@ class BagWriter:
             raise DatasetError(f'cannot create the bag {self.path}: {reason}') from err
         self._storage = self._writer.storage
         self._reserve = self.partial / SPACE_RESERVE
+        # The reserve also says the bag is being written: it holds the writer's pid and a
+        # lock the system drops when the writer ends, however it ends (reindex looks).
+        self._reserve_fd: int | None = None
         try:
-            with open(self._reserve, 'wb') as fh:
-                fh.write(b'\0' * SPACE_RESERVE_BYTES)
-                fh.flush()
-                os.fsync(fh.fileno())
+            self._reserve_fd = os.open(self._reserve, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o644)
+            fcntl.flock(self._reserve_fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            head = str(os.getpid()).encode()
+            os.write(self._reserve_fd, head + b'\0' * (SPACE_RESERVE_BYTES - len(head)))
+            os.fsync(self._reserve_fd)
         except OSError as err:
+            if self._reserve_fd is not None:
+                os.close(self._reserve_fd)
+                self._reserve_fd = None
             self._writer.abort()
             shutil.rmtree(self.partial_root, ignore_errors=True)
             raise DatasetError(f'cannot create the bag {self.path}: '
@@ -473,6 +481,9 @@ class BagWriter:
     def _release_reserve(self) -> None:
         with contextlib.suppress(OSError):
             self._reserve.unlink()
+        if self._reserve_fd is not None:
+            os.close(self._reserve_fd)
+            self._reserve_fd = None
 
     def write_fri_sample(self, stamp_ns: int, wrench: Sequence[float], position: Sequence[float],
                          quaternion_xyzw: Sequence[float], label: str | None = None, *,
@@ -508,7 +519,14 @@ class BagWriter:
         self.closed = True
         if os.path.lexists(self.path) and self._overwrite:
             remove_bag(self.path)      # only a rosbag2 directory: checked again now
-        self.partial.rename(self.path)
+        try:
+            self.partial.rename(self.path)
+        except OSError as err:
+            raise DatasetError(f'the recording is finished and readable in {self.partial}, but '
+                               f'cannot become {self.path}: {os_error_reason(err)}'
+                               + (' (something created it while recording)'
+                                  if os.path.lexists(self.path) else '')
+                               + '; move it there yourself') from err
         self.partial_root.rmdir()
         return self.path
 
@@ -524,6 +542,7 @@ class BagWriter:
     def abort(self) -> None:
         """Drop the partial bag (after an error nothing half-written is left behind)."""
         if not self.closed:
+            self._release_reserve()
             try:
                 self._writer.close()
             finally:

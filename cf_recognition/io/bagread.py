@@ -120,6 +120,8 @@ def open_bag(path: str | Path) -> Iterator[AnyReader]:
     if not path.exists():
         raise DatasetError(f'bag {path} does not exist: give a rosbag2 directory (e.g. one '
                            'written by `cf-recognition simulate` or the recorder)')
+    if not os.access(path, os.R_OK | (os.X_OK if path.is_dir() else 0)):
+        raise DatasetError(f'cannot read bag {path}: permission denied')
     if path.is_dir() and not (path / 'metadata.yaml').exists():
         hint = (' (an unfinished recording: its writer never closed it; '
                 f'`cf-recognition reindex {path}` rebuilds what it wrote)') \

@@ -54,6 +54,9 @@ from cf_recognition.names import OTHER, UNKNOWN
 
 #: label of transitions between CFs: kept in bags, left out of training by default
 OTHER_LABEL = OTHER
+#: longest pair tolerance or pose age accepted (s): a day, far beyond any recording's gaps
+#: and well inside the int64 nanoseconds they become
+MAX_SPAN_S = 86400.0
 
 
 @dataclass
@@ -198,14 +201,16 @@ def load_dataset(paths: str | Path | Sequence[str | Path], wrench_topic: str | N
         raise DatasetError('no bag given')
     if segmentation is not None and label_topic is not None:
         raise DatasetError('give either a label topic or a segmentation file, not both')
-    if pair_tolerance_s < 0 or not math.isfinite(pair_tolerance_s):
-        raise DatasetError(f'pair tolerance must be >= 0 s, got {pair_tolerance_s}')
+    if not 0 <= pair_tolerance_s <= MAX_SPAN_S:
+        raise DatasetError(f'pair tolerance must be in [0, {MAX_SPAN_S:g}] s, got '
+                           f'{pair_tolerance_s}')
     try:
         check_pairing(pairing)
     except ValueError as err:
         raise DatasetError(str(err)) from None
-    if not (max_pose_age_s > 0 and math.isfinite(max_pose_age_s)):
-        raise DatasetError(f'max pose age must be > 0 s, got {max_pose_age_s}')
+    if not 0 < max_pose_age_s <= MAX_SPAN_S:
+        raise DatasetError(f'max pose age must be in (0, {MAX_SPAN_S:g}] s, got '
+                           f'{max_pose_age_s}')
     pose_age_ns = int(round(max_pose_age_s * 1e9))
     segment_files = _segmentation_per_bag(segmentation, len(bag_paths))
     vocabulary = None if vocabulary is None else tuple(vocabulary)
@@ -391,8 +396,9 @@ def load_recording(path: str | Path, wrench_topic: str | None = None,
     The bag start is the log time segmentation files count from.
     """
     path = Path(path)
-    if pair_tolerance_s < 0 or not math.isfinite(pair_tolerance_s):
-        raise DatasetError(f'pair tolerance must be >= 0 s, got {pair_tolerance_s}')
+    if not 0 <= pair_tolerance_s <= MAX_SPAN_S:
+        raise DatasetError(f'pair tolerance must be in [0, {MAX_SPAN_S:g}] s, got '
+                           f'{pair_tolerance_s}')
     callback = StderrProgress() if progress is True else (progress or None)
     streams = read_streams(path, wrench_topic, pose_topic, None, False, callback,
                            fixture_topic=fixture_topic)

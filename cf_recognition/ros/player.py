@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import sqlite3
 import struct
 import sys
 import time
@@ -30,10 +29,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TextIO
 
-from rosbags.highlevel.anyreader import AnyReaderError
-from rosbags.rosbag2 import ReaderError
-
 from cf_recognition.errors import CFRecognitionError
+from cf_recognition.io.bagread import BAG_READ_ERRORS
 
 HELP = 'publish rosbag2 recordings over DDS with their recorded timing and QoS (ros2 bag play)'
 
@@ -42,9 +39,6 @@ LATE_S = 0.05
 #: how long best-effort publishers stay after the last message (nothing acknowledges them)
 BEST_EFFORT_LINGER_S = 0.5
 
-#: what rosbags, sqlite3 and the storage raise on a corrupt or truncated recording
-_READ_ERRORS = (AnyReaderError, ReaderError, OSError, ValueError, KeyError, IndexError,
-                EOFError, struct.error, sqlite3.DatabaseError)
 
 #: longest single sleep, so Ctrl-C and the progress line stay responsive
 _MAX_SLEEP_S = 0.1
@@ -77,15 +71,30 @@ def _absolute(name: str) -> str:
     return name if name.startswith('/') else '/' + name
 
 
+def check_topic_name(name: str, option: str) -> str:
+    """``name`` if it is a valid fully qualified ROS topic name, else a one-line error."""
+    from rclpy.exceptions import NameValidationException
+    from rclpy.validate_full_topic_name import validate_full_topic_name
+
+    try:
+        validate_full_topic_name(name)
+    except NameValidationException as err:
+        reason = str(err).splitlines()[0].partition(': ')[2] or 'invalid'
+        raise CFRecognitionError(f'{option}: {name!r} is not a valid topic name '
+                                 f'({reason})') from None
+    return name
+
+
 def parse_remaps(values: Sequence[str] | None) -> dict[str, str]:
-    """``FROM:=TO`` strings -> {absolute FROM: absolute TO}."""
+    """``FROM:=TO`` strings -> {absolute FROM: absolute TO} (both valid topic names)."""
     remaps = {}
     for value in values or ():
         source, sep, target = value.partition(':=')
         if not sep or not source.strip() or not target.strip():
             raise CFRecognitionError(f'--remap {value!r}: expected FROM:=TO, e.g. '
                                      '/fri/wrench:=/robot/wrench')
-        remaps[_absolute(source.strip())] = _absolute(target.strip())
+        remaps[_absolute(source.strip())] = check_topic_name(_absolute(target.strip()),
+                                                             f'--remap {value!r}')
     return remaps
 
 
@@ -155,35 +164,12 @@ class PlayStats:
     not_restamped: int = 0
 
 
-class _Reader:
-    """``AnyReader`` of one bag whose open errors are one-line CFRecognitionErrors."""
+def _bag_reader(path: Path):
+    """The bag opened as every reader of the package opens one (``io.bagread.open_bag``:
+    metadata bounded and checked, storage files regular, read errors one line)."""
+    from cf_recognition.io.bagread import open_bag
 
-    def __init__(self, path: Path):
-        from rosbags.highlevel import AnyReader
-
-        from cf_recognition.io.bagio import TYPESTORE
-
-        self.path = path
-        self.reader = AnyReader([path], default_typestore=TYPESTORE)
-
-    def __enter__(self):
-        try:
-            return self.reader.__enter__()
-        except _READ_ERRORS as err:
-            raise CFRecognitionError(f'cannot read bag {self.path}: {err}') from err
-
-    def __exit__(self, *exc):
-        return self.reader.__exit__(*exc)
-
-
-def _bag_reader(path: Path) -> _Reader:
-
-
-    if not path.exists():
-        raise CFRecognitionError(f'bag {path} does not exist')
-    if path.is_dir() and not (path / 'metadata.yaml').exists():
-        raise CFRecognitionError(f'{path} is not a rosbag2 recording: no metadata.yaml')
-    return _Reader(path)
+    return open_bag(path)
 
 
 def plan_topics(reader, wanted: Sequence[str] | None, remaps: dict[str, str],
@@ -231,6 +217,9 @@ class Player:
         self.stats = PlayStats()
         self._publishers: dict[str, object] = {}
         self._stop = False
+        #: messages to publish per pass and the log time they span (set by prepare)
+        self._playable = 0
+        self._playable_span_ns = 0
 
     def stop(self) -> None:
         """Ask a running ``play`` to return after the current message."""
@@ -261,6 +250,8 @@ class Player:
         """Open every bag once: plan its topics and create the publishers (before discovery)."""
         from cf_recognition.ros.recorder_node import message_class
 
+        self._playable = 0
+        self._playable_span_ns = 0
         for bag in bags:
             with _bag_reader(Path(bag)) as reader:
                 found = {c.topic for c in reader.connections}
@@ -274,6 +265,20 @@ class Player:
                     if known.msgtype != plan.msgtype:
                         raise CFRecognitionError(f'topic {name} is {known.msgtype} in one bag '
                                                  f'and {plan.msgtype} in {bag}: play them apart')
+                playable = sum(c.msgcount for c in reader.connections
+                               if c.topic in self.stats.topics
+                               and self.stats.topics[c.topic].skipped_reason is None)
+                self._playable += playable
+                if playable:
+                    # rosbags' end time is the last log time + 1 ns
+                    first_ns = int(reader.start_time) + self.start_offset_ns
+                    self._playable_span_ns += max(int(reader.end_time) - 1 - first_ns, 0)
+        if self.loop and self._playable_span_ns <= 0:
+            raise CFRecognitionError(
+                'nothing to loop: ' + ('the bags hold no message of a topic that can be '
+                                       'published' if not self._playable else
+                                       'every message to play has the same log time')
+                + f' ({", ".join(map(str, bags))}); play them without --loop')
         for plan in self.stats.topics.values():
             if plan.skipped_reason is None:
                 self._publisher(plan)
@@ -343,7 +348,7 @@ class Player:
             try:
                 self._publish_all(bag, reader.messages(connections=connections, start=first_ns),
                                   first_ns, total_s, start_wall, offset_ns)
-            except _READ_ERRORS as err:
+            except BAG_READ_ERRORS as err:
                 raise CFRecognitionError(
                     f'cannot read bag {bag} after {stats.published} published messages: {err} '
                     '(corrupt or truncated recording?)') from err

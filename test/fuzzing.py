@@ -6,8 +6,9 @@ class). Not a test module itself.
 Classes (``CLASSES``): ``model`` (model files: corrupt bytes, wrong-typed or deeply nested
 metadata with a valid hash, lying .npy headers, zip bombs, pickles, devices, pipes; each one is
 also loaded live into a running recognizer), ``bag`` (mutated metadata.yaml and storage
-files), ``segmentation`` (CSV/YAML rows), ``task`` (task YAML), ``cli`` (command lines) and
-``node`` (recognizer ``--ros-args``).
+files), ``segmentation`` (CSV/YAML rows), ``task`` (task YAML), ``cli`` (command lines),
+``node`` (recognizer ``--ros-args``) and ``output`` (an output option of a command aimed at
+an input, a file of another kind, a link into a bag, a name too long).
 
 A case is a command run in-process in the runner subprocess (``python test/fuzzing.py run
 WORKDIR CASES.json``) under ``RLIMIT_AS`` (the memory cap) with a per-case alarm (a hang).
@@ -21,6 +22,7 @@ Its verdict (:func:`judge`):
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import io
 import json
@@ -30,13 +32,14 @@ import resource
 import shutil
 import signal
 import sys
+import time
 import traceback
 import zipfile
 from pathlib import Path
 
 import numpy as np
 
-CLASSES = ('model', 'bag', 'segmentation', 'task', 'cli', 'node')
+CLASSES = ('model', 'bag', 'segmentation', 'task', 'cli', 'node', 'output')
 FAILURES = ('traceback', 'hang', 'memory', 'multiline', 'data_loss', 'node_died', 'crash',
             'wrong_message', 'expected_error', 'expected_accepted')
 #: address-space cap of the runner above its size after imports (a bomb would need GBs)
@@ -464,6 +467,7 @@ def named_cases(root: Path, fixtures: dict) -> list[dict]:
     cases: list[dict] = []
 
     def add(name, expect, argv=None, node=None, reload=None, stderr_has=''):
+        # expect None: any verdict that is no failure (a mutation a reader may survive)
         case = {'id': f'named_{name}', 'cls': 'named', 'dir': str(base), 'note': name,
                 'expect': expect, 'stderr_has': stderr_has}
         if argv is not None:
@@ -657,11 +661,216 @@ def named_cases(root: Path, fixtures: dict) -> list[dict]:
         stderr_has="did you mean 'smoothing'")
     add('node_unknown_parameter', 'error',
         node=['recognizer', '--ros-args', '-p', f'model_path:={model}', '-p', 'foo:=1'])
+    cases += output_cases(root, fixtures, base, add)
+    cases += reader_cases(root, fixtures, base, add)
     return cases
 
 
+#: file systems mounted for the cases (root only): (kind, mount point)
+MOUNTS: list[tuple[str, Path]] = []
+
+
+def _mount(kind: str, path: Path) -> Path | None:
+    """A small real file system at ``path``: 'full' (a tmpfs filled up), 'readonly' (a
+    read-only bind mount); None when it cannot be made here (not root, no mount)."""
+    import subprocess
+    if os.geteuid() != 0 or not shutil.which('mount'):
+        return None
+    if os.path.ismount(path):
+        subprocess.run(['umount', '-l', str(path)], capture_output=True, check=False)
+    path.mkdir(parents=True, exist_ok=True)
+    if kind == 'full':
+        done = subprocess.run(['mount', '-t', 'tmpfs', '-o', 'size=256k', 'tmpfs', str(path)],
+                              capture_output=True, check=False)
+        if done.returncode:
+            return None
+        with contextlib.suppress(OSError), open(path / 'filler', 'wb') as fh:
+            while True:
+                fh.write(b'\0' * 4096)
+                fh.flush()
+    else:
+        for args in (['mount', '--bind', str(path), str(path)],
+                     ['mount', '-o', 'remount,ro,bind', str(path)]):
+            if subprocess.run(args, capture_output=True, check=False).returncode:
+                subprocess.run(['umount', '-l', str(path)], capture_output=True, check=False)
+                return None
+    MOUNTS.append((kind, path))
+    return path
+
+
+def release_mounts() -> None:
+    """Unmount what ``_mount`` mounted."""
+    import subprocess
+    while MOUNTS:
+        _, path = MOUNTS.pop()
+        subprocess.run(['umount', '-l', str(path)], capture_output=True, check=False)
+
+
+def output_cases(root: Path, fixtures: dict, base: Path, add) -> list[dict]:
+    """Every output option aimed at an input, at a file of another kind, into a read-only
+    folder, onto a full disk and with a name too long: each one clear line, nothing lost."""
+    bag, model = fixtures['bag'], fixtures['model']
+    out = base / 'out'
+    sequence = ' '.join(LABELS)
+    label = ['label', bag, '--sequence', sequence, '--min-fit', '0']
+    for name, target in (('storage', f'{bag}/run.mcap'), ('metadata', f'{bag}/metadata.yaml'),
+                         ('model', model)):
+        add(f'evaluate_predictions_onto_{name}', 'error',
+            ['evaluate', model, bag, '--predictions', target])
+        add(f'label_out_onto_{name}', 'error', [*label, '--out', target, '--no-plot'])
+        add(f'label_plot_onto_{name}', 'error', [*label, '--out', out / f'p_{name}.csv',
+                                                 '--plot', target])
+    add('label_model_out_is_the_model', 'error', [*label, '--model', model, '--out', model])
+    link = base / 'into_bag.png'
+    link.symlink_to(f'{bag}/run.mcap')
+    add('label_plot_symlink_into_bag', 'error', [*label, '--out', out / 'link.csv', '--plot',
+                                                 link])
+    add('label_out_dotdot_into_bag', 'error',
+        [*label, '--out', f'{bag}/../{Path(bag).name}/run.mcap', '--no-plot'])
+    os.link(model, base / 'hardlink.csv')
+    add('label_out_hardlink_to_model', 'error', [*label, '--model', model, '--out',
+                                                 base / 'hardlink.csv', '--no-plot'])
+    afile = base / 'afile.txt'
+    add('evaluate_predictions_replaces_a_text_file', 'error',
+        ['evaluate', model, bag, '--predictions', afile])
+    add('label_out_replaces_a_text_file', 'error', [*label, '--out', afile, '--no-plot'])
+    add('label_plot_not_png', 'error', [*label, '--out', out / 'npz.csv', '--plot',
+                                        out / 'M.npz'])
+    add('label_sequence_reserved_unknown', 'error', ['label', bag, '--sequence', 'fs unknown fs',
+                                                     '--out', out / 'u.csv'])
+    add('label_sequence_reserved_other', 'error', ['label', bag, '--sequence', 'fs other fs',
+                                                   '--out', out / 'o.csv'])
+    demo = base / 'demo_out'
+    demo.mkdir()
+    (demo / 'model.npz').write_text('not a model\n')
+    add('demo_out_holds_a_file_that_is_no_model', 'error', ['demo', '--out', demo])
+    add('plot_run_out_onto_bag', 'error', ['plot-run', bag, '--out', f'{bag}/x.png'])
+    add('reindex_output_inside_input', 'error', ['reindex', bag, '-o', f'{bag}/again'])
+    add('reindex_output_in_proc', 'error', ['reindex', bag, '-o', '/proc/x'])
+    long = 'n' * 250
+    places = {'long': out}
+    for kind in ('readonly', 'full'):
+        mounted = _mount(kind, root / 'mounts' / kind)
+        if mounted is not None:
+            places[kind] = mounted
+    for kind, folder in places.items():
+        stem = long if kind == 'long' else 'x'
+        add(f'{kind}_simulate', 'error', ['simulate', '--task', 'short', '--out',
+                                          folder / f'{stem}', '--no-progress'])
+        add(f'{kind}_reindex_output', 'error', ['reindex', bag, '-o', folder / f'{stem}'])
+        add(f'{kind}_evaluate_predictions', 'error',
+            ['evaluate', model, bag, '--predictions', folder / f'{stem}.csv'])
+        add(f'{kind}_label_out', 'error', [*label, '--out', folder / f'{stem}.csv',
+                                           '--no-plot'])
+        add(f'{kind}_label_plot', 'error', [*label, '--out', out / f'{kind}_plot.csv',
+                                            '--plot', folder / f'{stem}.png'])
+        add(f'{kind}_plot_run_out', 'error', ['plot-run', bag, '--out',
+                                              folder / f'{stem}.png'])
+        add(f'{kind}_train_out', 'error', ['train', bag, '--out', folder / f'{stem}.npz',
+                                           '--components', '2'])
+        if kind != 'long':     # a folder of 250 bytes is a valid name for a folder output
+            add(f'{kind}_evaluate_plots', 'error', ['evaluate', model, bag, '--plots',
+                                                    folder / stem])
+            add(f'{kind}_demo_out', 'error', ['demo', '--out', folder / stem])
+    return []
+
+
+def reader_cases(root: Path, fixtures: dict, base: Path, add) -> list[dict]:
+    """Readers that must not hang, grow or trace back: each bag a reader is given."""
+    from cf_recognition.io.bagio import BagWriter
+    bag, model = fixtures['bag'], fixtures['model']
+    meta = (Path(bag) / 'metadata.yaml').read_text()
+    copy = base / 'bag_paths_int'
+    shutil.copytree(bag, copy)
+    (copy / 'metadata.yaml').write_text(re.sub(r'relative_file_paths:\n(  - .*\n)+',
+                                               'relative_file_paths: 5\n', meta))
+    add('info_relative_file_paths_int', 'error', ['info', copy])
+    add('play_relative_file_paths_int', 'error', ['play', copy])
+    for name, sources in (('int', [1, 2]), ('nul', ['a\0b']), ('dict', {'a': 1})):
+        target = _model_with_metadata(fixtures, base / f'sources_{name}.npz', sources=sources)
+        add(f'evaluate_model_sources_{name}', None, ['evaluate', target, bag])
+    add('fri_error_lag_1e300', 'error', ['fri-error', bag, '--lag-s', '1e300'])
+    add('train_max_pose_age_1e300', 'error', ['train', bag, '--out', base / 'out' / 'age.npz',
+                                              '--pairing', 'hold', '--max-pose-age-s', '1e300'])
+    add('train_pair_tolerance_1e300', 'error', ['train', bag, '--out', base / 'out' / 't.npz',
+                                                '--pair-tolerance-s', '1e300'])
+    add('play_remap_bad_name', 'error', ['play', bag, '--remap', '/fri/wrench:=bad name!'])
+    add('play_a_model_file', 'error', ['play', model])
+    add('play_storage_fifo', 'error', ['play', base / 'bag_storage_fifo'])
+    add('fri_error_storage_fifo', 'error', ['fri-error', base / 'bag_storage_fifo'])
+    zero = base / 'bag_metadata_dev_zero'
+    shutil.copytree(bag, zero)
+    (zero / 'metadata.yaml').unlink()
+    (zero / 'metadata.yaml').symlink_to('/dev/zero')
+    add('play_metadata_dev_zero', 'error', ['play', zero])
+    add('fri_error_metadata_dev_zero', 'error', ['fri-error', zero])
+    torn = base / 'bag_overwritten_mid_file'
+    shutil.copytree(bag, torn)
+    data = bytearray((torn / 'run.mcap').read_bytes())
+    data[len(data) // 2:len(data) // 2 + 64] = b'\xff' * 64
+    (torn / 'run.mcap').write_bytes(bytes(data))
+    add('play_mcap_overwritten_mid_file', None, ['play', torn])
+    add('fri_error_mcap_overwritten_mid_file', 'error', ['fri-error', torn])
+    add('info_mcap_overwritten_mid_file', None, ['info', torn])
+    empty, one = base / 'bag_empty', base / 'bag_one_message'
+    BagWriter(empty).close()
+    with BagWriter(one) as writer:
+        writer.write_fri_sample(1_000_000_000, [0.0] * 6, [0.5, 0.0, 0.3], [0, 0, 0, 1], 'fs')
+    for name, path in (('empty', empty), ('one_message', one)):
+        add(f'play_loop_{name}', 'error', ['play', path, '--loop', '--no-progress'])
+    add('play_loop_offset_past_the_end', 'error', ['play', bag, '--loop', '--start-offset',
+                                                   '100', '--no-progress'])
+    add('label_empty_bag_names_no_segmentation_file', 'error',
+        ['label', empty, '--sequence', 'fs v-f', '--out', base / 'out' / 'empty.csv'])
+    os.mkfifo(base / 'labels_fifo.csv')
+    add('labels_fifo_is_a_named_pipe', 'error', ['train', bag, '--labels',
+                                                 base / 'labels_fifo.csv', '--out',
+                                                 base / 'out' / 'lf.npz'],
+        stderr_has='named pipe')
+    return []
+
+
+def _output_case(rng, fixtures: dict, case_dir: Path) -> dict:
+    """An output option of a command aimed at something it must not replace, or at a name
+    the file system refuses; now and then a valid one."""
+    bag, model = fixtures['bag'], fixtures['model']
+    afile = case_dir / 'afile.txt'
+    afile.write_text('keep me\n')
+    link = case_dir / 'link'
+    link.symlink_to(f'{bag}/run.mcap')
+    hard = case_dir / 'hard'
+    os.link(model, hard)
+    targets = {'storage': f'{bag}/run.mcap', 'metadata': f'{bag}/metadata.yaml',
+               'model': model, 'bag': bag, 'text file': str(afile),
+               'symlink into the bag': str(link), 'hard link to the model': str(hard),
+               'dotdot into the bag': f'{bag}/../{Path(bag).name}/x',
+               'long name': str(case_dir / 'out' / ('n' * 252)), 'proc': '/proc/x',
+               'missing folder': str(case_dir / 'missing' / 'x'),
+               'valid': str(case_dir / 'out' / 'ok')}
+    what = str(rng.choice(sorted(targets)))
+    target = targets[what]
+    command = str(rng.choice(['evaluate', 'label-out', 'label-plot', 'plot-run', 'reindex',
+                              'train', 'simulate']))
+    suffix = {'evaluate': '.csv', 'label-out': '.csv', 'label-plot': '.png',
+              'plot-run': '.png', 'train': '.npz'}.get(command, '')
+    if what in ('long name', 'valid'):
+        target += suffix
+    (case_dir / 'out').mkdir(exist_ok=True)
+    label = ['label', bag, '--sequence', ' '.join(LABELS), '--min-fit', '0']
+    argv = {'evaluate': ['evaluate', model, bag, '--predictions', target],
+            'label-out': [*label, '--out', target, '--no-plot'],
+            'label-plot': [*label, '--out', str(case_dir / 'out' / 's.csv'), '--plot', target],
+            'plot-run': ['plot-run', bag, '--out', target],
+            'reindex': ['reindex', bag, '-o', target],
+            'train': ['train', bag, '--out', target, '--components', '2'],
+            'simulate': ['simulate', '--task', 'short', '--out', target, '--no-progress',
+                         '--overwrite']}[command]
+    return {'argv': argv, 'note': f'{command} onto {what}'}
+
+
 GENERATORS = {'model': _model_case, 'bag': _bag_case, 'segmentation': _segmentation_case,
-              'task': _task_case, 'cli': _cli_case, 'node': _node_case}
+              'task': _task_case, 'cli': _cli_case, 'node': _node_case,
+              'output': _output_case}
 
 
 def make_cases(cls: str, seed: int, n: int, root: Path, fixtures: dict) -> list[dict]:
@@ -808,6 +1017,7 @@ def run_cases(root: Path, cases: list[dict]) -> list[dict]:
     live = None
     results = []
     for case in cases:
+        started = time.perf_counter()
         before = _snapshot(root)
         stderr_file = Path(case['dir']) / '.stderr'
         saved_err, saved_out = os.dup(2), os.dup(1)
@@ -868,7 +1078,8 @@ def run_cases(root: Path, cases: list[dict]) -> list[dict]:
         results.append({'id': case['id'], 'cls': case['cls'], 'note': case.get('note', ''),
                         'verdict': verdict, 'status': status,
                         'stderr': stderr[-2000:], 'changed': changed[:5],
-                        'node_error': node_error})
+                        'node_error': node_error,
+                        'seconds': round(time.perf_counter() - started, 3)})
     if live is not None:
         live.close()
     return results

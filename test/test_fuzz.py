@@ -28,10 +28,13 @@ SEED = 17
 def results(tmp_path_factory, ros_domain_id_module):
     root = tmp_path_factory.mktemp('fuzz')
     fixtures = fuzzing.make_fixtures(root)
-    cases = fuzzing.named_cases(root, fixtures)
-    for cls in fuzzing.CLASSES:
-        cases += fuzzing.make_cases(cls, SEED, CASES_PER_CLASS, root, fixtures)
-    return fuzzing.run_batch(root, cases)
+    try:
+        cases = fuzzing.named_cases(root, fixtures)
+        for cls in fuzzing.CLASSES:
+            cases += fuzzing.make_cases(cls, SEED, CASES_PER_CLASS, root, fixtures)
+        return fuzzing.run_batch(root, cases)
+    finally:
+        fuzzing.release_mounts()   # the read-only and full file systems of the named cases
 
 
 @pytest.fixture(scope='module')

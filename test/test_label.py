@@ -111,7 +111,7 @@ def test_bad_input_is_one_line_and_writes_nothing(tmp_path, capsys, bags):
         bag.write('/fri/pose_other', POSE_TYPE, 1, pose_cdr(1, (0, 0, 0), (0, 0, 0, 1)))
     status, _, err = _cli(capsys, 'label', no_pose, '--sequence', 'fs', '--out', seg)
     assert status == 2 and 'no wrench topic' in err and '/fri/pose_other' in err
-    long = ' '.join([NAMES] * 4)
+    long = ' v-f '.join([NAMES] * 4)   # no CF twice in a row
     status, _, err = _cli(capsys, 'label', bags['test'], '--sequence', long, '--model',
                           bags['model'], '--out', seg)
     assert status == 2 and 'needs at least' in err and 'minimum duration' in err
@@ -119,7 +119,10 @@ def test_bad_input_is_one_line_and_writes_nothing(tmp_path, capsys, bags):
                           (('--sequence', NAMES, '--rounds', '-1'), '--rounds must be >= 0'),
                           (('--sequence', NAMES, '--min-fit', '2'), '--min-fit must be in'),
                           (('--sequence', NAMES, '--min-duration-s', '0'),
-                           '--min-duration-s must be > 0')):
+                           '--min-duration-s must be > 0'),
+                          (('--sequence', 'fs unknown fs'), "names 'unknown'"),
+                          (('--sequence', 'fs other fs'), "names 'other'"),
+                          (('--sequence', 'fs v-f v-f fs'), "'v-f' twice in a row")):
         status, _, err = _cli(capsys, 'label', bags['test'], *argv, '--out', seg)
         assert status == 2 and message in err, err
         assert len(err.strip().splitlines()) == 1
@@ -148,3 +151,16 @@ def test_the_change_points_find_a_light_contact_beside_a_force_overshoot():
     assert np.max(np.abs(found - truth)) <= 3
     raw = change_point_segmentation(_standardised(w), 5, 30, 1).starts
     assert np.max(np.abs(raw - truth)) > 50      # what the compression is for
+
+
+@pytest.mark.parametrize('wrong', ['fs v-f fs 2f-2f fs', 'fs v-f f-f 2f-2f fs',
+                                   'fs v-f fs 2f-2f f-f fs v-f fs'])
+def test_without_a_model_a_sequence_that_does_not_fit_is_refused(tmp_path, capsys, bags,
+                                                                 wrong: str):
+    """The fit is judged by the other segments, never by a model of the proposed labels
+    (which fits any sequence it was fitted on); the recording is fs v-f fs f-f 2f-2f fs."""
+    seg = tmp_path / 'seg.csv'
+    status, _, err = _cli(capsys, 'label', bags['test'], '--sequence', wrong, '--out', seg)
+    assert status == 2 and 'does not fit the recording' in err, err
+    assert len(err.strip().splitlines()) == 1
+    assert not seg.exists() and not seg.with_suffix('.png').exists()

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import TextIO
 
 from cf_recognition.errors import CFRecognitionError
-from cf_recognition.io.outputs import check_output_path
+from cf_recognition.io.outputs import check_output_path, os_error_reason
 
 
 def writable_directory(directory: str | Path, inputs: Iterable[str | Path], option: str) -> Path:
@@ -33,7 +33,7 @@ def writable_directory(directory: str | Path, inputs: Iterable[str | Path], opti
             pass
     except OSError as err:
         raise CFRecognitionError(f'{option} {path} cannot be written: '
-                                 f'{err.strerror or err}') from err
+                                 f'{os_error_reason(err)}') from err
     return path
 
 

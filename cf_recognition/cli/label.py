@@ -53,6 +53,10 @@ def parse_sequence(text: str) -> list[str]:
     if not names:
         raise CFRecognitionError('--sequence is empty: give the CFs in the order the recording '
                                  'visits them, e.g. "fs v-f fs"')
+    repeated = [a for a, b in zip(names, names[1:]) if a == b]
+    if repeated:
+        raise CFRecognitionError(f'--sequence names {repeated[0]!r} twice in a row: one visit '
+                                 'of a CF is one name (a CF cannot follow itself)')
     reserved = sorted({name for name in names if name in (OTHER, UNKNOWN)})
     if reserved:
         raise CFRecognitionError(
@@ -113,6 +117,106 @@ def _contact_scale(wrench: np.ndarray) -> np.ndarray:
 def _standardised(X: np.ndarray) -> np.ndarray:
     scale = X.std(axis=0)
     return (X - X.mean(axis=0)) / np.where(scale > 0, scale, 1.0)
+
+
+#: a sample carries a contact when its force exceeds this many run-to-run force errors
+CONTACT_FORCE_STDS = 3.0
+#: covariance regularisation of the held-out judge's Gaussians of the load direction
+#: (standardised over the recording's contact samples)
+HELD_OUT_REG = 1e-3
+#: a CF's Gaussian claims a sample above this quantile of its own samples' log-likelihoods
+HELD_OUT_CLAIM_QUANTILE = 0.01
+#: the CF of no contact
+FREE_SPACE = 'fs'
+
+
+def _gaussian_log_likelihood(Z: np.ndarray, train: np.ndarray) -> np.ndarray:
+    """log N(Z | mean, cov) of one Gaussian fitted to ``train`` (rows), per row of Z."""
+    mean = train.mean(axis=0)
+    cov = np.cov(train, rowvar=False) + HELD_OUT_REG * np.eye(train.shape[1])
+    chol = np.linalg.cholesky(cov)
+    y = np.linalg.solve(chol, (Z - mean).T)
+    return -0.5 * np.sum(y * y, axis=0) - np.sum(np.log(np.diag(chol))) \
+        - 0.5 * train.shape[1] * np.log(2 * np.pi)
+
+
+def contact_features(wrench: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per sample: whether it carries a contact force (T,) and the direction of the load
+    (T, 6): the force's unit vector and the torque per newton of force. Which faces touch sets
+    the direction; how hard they press only the magnitude, which varies between visits."""
+    from cf_recognition.cli.trainer import DEFAULT_WRENCH_BIAS_STD
+    w = np.asarray(wrench, dtype=np.float64)
+    norm = np.linalg.norm(w[:, :3], axis=1)
+    contact = norm > CONTACT_FORCE_STDS * float(np.linalg.norm(DEFAULT_WRENCH_BIAS_STD[:3]))
+    safe = np.where(norm > 0, norm, 1.0)[:, None]
+    return contact, np.hstack([w[:, :3] / safe, w[:, 3:] / safe])
+
+
+def held_out_fit(wrench: np.ndarray, starts: np.ndarray, ends: np.ndarray,
+                 sequence: Sequence[str]) -> tuple[np.ndarray, list[dict]]:
+    """Per segment, how well the recording agrees with its CF name (K,), and per segment what
+    its samples look like.
+
+    A model fitted on the proposed labels judges itself (any sequence fits the segments it
+    cut); here a segment is judged by what does not depend on its name: free space (``fs``)
+    carries no contact force and a contact CF does (:func:`contact_features`); a contact CF
+    that occurs more than once must, held out, be most like its own other occurrences among
+    the contact CFs of the sequence (a Gaussian per CF of the load direction, fitted on every
+    other segment); one that occurs once must look like none of the others (no other CF's
+    Gaussian claims its samples: above ``HELD_OUT_CLAIM_QUANTILE`` of that CF's own samples'
+    log-likelihoods). The fit is the fraction of the segment's samples that agree.
+    """
+    contact_abs, direction = contact_features(wrench)
+    if contact_abs.any():     # one scale per feature (the regularisation is in these units)
+        direction = (direction - direction[contact_abs].mean(axis=0)) / np.where(
+            direction[contact_abs].std(axis=0) > 0, direction[contact_abs].std(axis=0), 1.0)
+    load = np.log1p(np.linalg.norm(np.asarray(wrench, dtype=np.float64)[:, :3], axis=1))
+    labels = _labels_of(starts, ends, sequence)
+    names = [cf for cf in dict.fromkeys(sequence) if cf != FREE_SPACE]
+    min_rows = 2 * direction.shape[1] + 2
+    fits, winners = [], []
+    for k, (s, e) in enumerate(zip(starts, ends)):
+        cf = sequence[k]
+        rest = np.ones(len(labels), dtype=bool)
+        rest[s:e] = False
+        # contact or not: nearer the load of the other free-space or the other contact
+        # segments (the estimate's free-space error varies between runs and poses); the
+        # absolute rule when either kind has no other segment
+        free_rest = load[rest & (labels == FREE_SPACE)]
+        touch_rest = load[rest & (labels != FREE_SPACE)]
+        contact = contact_abs
+        if len(free_rest) and len(touch_rest):
+            contact = load > 0.5 * (np.median(free_rest) + np.median(touch_rest))
+        if cf == FREE_SPACE:
+            agree = ~contact[s:e]
+            look = np.where(agree, FREE_SPACE, 'contact')
+        else:
+            agree = contact[s:e].copy()
+            look = np.where(agree, cf, FREE_SPACE).astype(object)
+            judges, ll, claims = [], [], []
+            for name in names:
+                train = direction[rest & contact_abs & (labels == name)]
+                if len(train) >= min_rows:
+                    judges.append(name)
+                    ll.append(_gaussian_log_likelihood(direction[s:e], train))
+                    own = _gaussian_log_likelihood(train, train)
+                    claims.append(ll[-1] >= np.quantile(own, HELD_OUT_CLAIM_QUANTILE))
+            if cf in judges and len(judges) > 1:
+                best = np.array(judges, dtype=object)[np.argmax(np.stack(ll), axis=0)]
+                agree &= best == cf
+                look = np.where(contact[s:e], best, FREE_SPACE)
+            elif cf not in judges and judges:
+                # a CF named once must look like no other contact CF of the sequence
+                claimed = np.stack(claims)
+                by = np.array(judges, dtype=object)[np.argmax(np.stack(ll), axis=0)]
+                taken = claimed.any(axis=0)
+                agree &= ~taken
+                look = np.where(contact[s:e], np.where(taken, by, cf), FREE_SPACE)
+        fits.append(float(np.mean(agree)) if e > s else 0.0)
+        values, counts = np.unique(np.asarray(look, dtype=str), return_counts=True)
+        winners.append({str(v): int(c) for v, c in sorted(zip(values, counts),
+                                                          key=lambda vc: -vc[1])})
+    return np.array(fits), winners
 
 
 def _labels_of(starts: np.ndarray, ends: np.ndarray, sequence: Sequence[str]) -> np.ndarray:
@@ -205,19 +309,24 @@ def propose_labels(dataset, sequence: Sequence[str], model=None, rounds: int = 0
     judge = model if model is not None else last_model
     E, columns = emissions(judge)
     labels = _labels_of(alignment.starts, alignment.ends, sequence)
-    winner = np.argmax(E, axis=1)
-    names = list(judge.labels)
-    winners = []
-    for s, e in zip(alignment.starts, alignment.ends):
-        values, counts = np.unique(winner[s:e], return_counts=True)
-        winners.append({names[v]: int(c) for v, c in sorted(zip(values, counts),
-                                                          key=lambda vc: -vc[1])})
+    if model is not None:
+        fit = segment_fit(E, alignment, columns)
+        winner = np.argmax(E, axis=1)
+        names = list(judge.labels)
+        winners = []
+        for s, e in zip(alignment.starts, alignment.ends):
+            values, counts = np.unique(winner[s:e], return_counts=True)
+            winners.append({names[v]: int(c) for v, c in sorted(zip(values, counts),
+                                                              key=lambda vc: -vc[1])})
+    else:
+        fit, winners = held_out_fit(ds.wrench, alignment.starts, alignment.ends, sequence)
     return Labelling(sequence=sequence, time_s=time_s, order=order, starts=alignment.starts,
                      ends=alignment.ends, labels=labels,
                      boundary_confidence=boundary_confidence(E, alignment, columns, window),
-                     fit=segment_fit(E, alignment, columns),
+                     fit=fit,
                      fit_by='the given model' if model is not None else
-                     'a model fitted on the proposed labels',
+                     'the other segments (a Gaussian per CF of the wrench, each segment '
+                     'held out)',
                      rounds_run=rounds_run, boundary_shift_s=shifts, winners=winners)
 
 

@@ -305,7 +305,7 @@ def resolve_labels(values: Sequence[str] | None, n_bags: int) -> dict:
     if len(files) != len(values):
         raise DatasetError(f'--labels mixes files and topics ({", ".join(values)}): give one '
                            'label topic, or one segmentation file per bag')
-    missing = [f for f in files if not Path(f).is_file()]
+    missing = [f for f in files if not os.path.lexists(f)]
     if missing:
         raise DatasetError(f'segmentation file {missing[0]} does not exist')
     if len(files) != n_bags:

@@ -402,6 +402,11 @@ def load_recording(path: str | Path, wrench_topic: str | None = None,
     callback = StderrProgress() if progress is True else (progress or None)
     streams = read_streams(path, wrench_topic, pose_topic, None, False, callback,
                            fixture_topic=fixture_topic)
+    if not len(streams.wrench_log_ns) or not len(streams.pose_log_ns):
+        raise DatasetError(f'{path} holds {len(streams.wrench_log_ns)} wrench message(s) on '
+                           f'{streams.wrench_topic} and {len(streams.pose_log_ns)} pose '
+                           f'message(s) on {streams.pose_topic}: no sample to read (an empty '
+                           'recording?)')
     duration_s = max(streams.end_ns - streams.start_ns, 0) / 1e9
     # One segment over the whole bag: every sample is kept, labelled UNLABELLED.
     whole = [Segment(0.0, duration_s + SEGMENT_END_TOLERANCE_S, UNLABELLED, 1)]

@@ -264,6 +264,9 @@ def check_output_file(out: str | Path, inputs: Iterable[str | Path], what: str,
     if not folder.is_dir():
         raise OutputError(f'{what} {path}: the folder {folder} does not exist: create it '
                           'first')
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise OutputError(f'{what} {path} cannot be written: the folder {folder} is not '
+                          'writable (read-only or permission denied); choose another place')
     return path
 
 

@@ -10,13 +10,13 @@ sequence is the task's own (its waypoints' CFs, repeats merged) and the wrong on
 - swap of two neighbouring occurrences; deletion of one occurrence;
 - insertion of fs or f-f at any place; the first occurrences of another task's sequence.
 
-A wrong sequence that is a *renaming* of the right one (the same pattern of repeats, free space
-where it was: e.g. a CF occurring once given a name the sequence does not use, or two such CFs
-swapped) cuts the same segments and only their contact names differ, which no judge but a model
-of the names can see; renamings are counted apart, never in the refusal rate.
+A wrong sequence that only renames contacts (free space and contact where they were, a contact
+CF given another contact's name, or two contacts swapped) differs from the right one in names
+the wrench alone cannot judge (``label`` without ``--model`` judges contact against free space);
+those are counted apart as ``renaming``, never in the refusal rate.
 
 Each sequence is aligned as ``label`` does without a model (change points of the wrench, no
-re-estimation); its fit is the lowest held-out segment fit (``cli.label.held_out_fit``). The
+re-estimation); its fit is the lowest segment fit (``cli.label.held_out_fit``). The
 right sequence's labelling is scored against the simulator's truth: where the change points
 put its boundaries wrong (accuracy below ``CORRECT_ACCURACY``) refusing it is what ``label``
 should do, so those runs are counted apart. The threshold is the lowest fit of a right
@@ -92,13 +92,10 @@ def variants(right: list[str], others: list[list[str]]) -> dict[str, set[tuple[s
 
 
 def is_renaming(seq, right) -> bool:
-    """The same segments under other contact names: the same pattern of repeats, free space
-    (the one CF the wrench names by itself) where it was."""
-    def pattern(names):
-        first: dict[str, int] = {}
-        return [first.setdefault(cf, len(first)) for cf in names]
-    return len(seq) == len(right) and pattern(seq) == pattern(right) and all(
-        (a == 'fs') == (b == 'fs') for a, b in zip(seq, right))
+    """Free space and contact where they were, only contact names changed (a substitution of
+    one contact CF by another, a swap of two): what only a model of the names can judge."""
+    return len(seq) == len(right) and all((a == 'fs') == (b == 'fs')
+                                          for a, b in zip(seq, right))
 
 
 def simulated(out: Path, task: str, seed: int) -> Path:

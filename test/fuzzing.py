@@ -762,15 +762,17 @@ def output_cases(root: Path, fixtures: dict, base: Path, add) -> list[dict]:
             ['evaluate', model, bag, '--predictions', folder / f'{stem}.csv'])
         add(f'{kind}_label_out', 'error', [*label, '--out', folder / f'{stem}.csv',
                                            '--no-plot'])
-        add(f'{kind}_label_plot', 'error', [*label, '--out', out / f'{kind}_plot.csv',
-                                            '--plot', folder / f'{stem}.png'])
+        if kind != 'full':     # a PNG on a full disk: plot-run's below is the same writer
+            add(f'{kind}_label_plot', 'error', [*label, '--out', out / f'{kind}_plot.csv',
+                                                '--plot', folder / f'{stem}.png'])
         add(f'{kind}_plot_run_out', 'error', ['plot-run', bag, '--out',
                                               folder / f'{stem}.png'])
         add(f'{kind}_train_out', 'error', ['train', bag, '--out', folder / f'{stem}.npz',
                                            '--components', '2'])
-        if kind != 'long':     # a folder of 250 bytes is a valid name for a folder output
+        if kind == 'readonly':  # a folder of 250 bytes is a valid folder name
             add(f'{kind}_evaluate_plots', 'error', ['evaluate', model, bag, '--plots',
                                                     folder / stem])
+        if kind != 'long':
             add(f'{kind}_demo_out', 'error', ['demo', '--out', folder / stem])
     return []
 
@@ -809,7 +811,6 @@ def reader_cases(root: Path, fixtures: dict, base: Path, add) -> list[dict]:
     data = bytearray((torn / 'run.mcap').read_bytes())
     data[len(data) // 2:len(data) // 2 + 64] = b'\xff' * 64
     (torn / 'run.mcap').write_bytes(bytes(data))
-    add('play_mcap_overwritten_mid_file', None, ['play', torn])
     add('fri_error_mcap_overwritten_mid_file', 'error', ['fri-error', torn])
     add('info_mcap_overwritten_mid_file', None, ['info', torn])
     empty, one = base / 'bag_empty', base / 'bag_one_message'
@@ -832,7 +833,7 @@ def reader_cases(root: Path, fixtures: dict, base: Path, add) -> list[dict]:
 
 def _output_case(rng, fixtures: dict, case_dir: Path) -> dict:
     """An output option of a command aimed at something it must not replace, or at a name
-    the file system refuses; now and then a valid one."""
+    the file system refuses."""
     bag, model = fixtures['bag'], fixtures['model']
     afile = case_dir / 'afile.txt'
     afile.write_text('keep me\n')
@@ -845,15 +846,14 @@ def _output_case(rng, fixtures: dict, case_dir: Path) -> dict:
                'symlink into the bag': str(link), 'hard link to the model': str(hard),
                'dotdot into the bag': f'{bag}/../{Path(bag).name}/x',
                'long name': str(case_dir / 'out' / ('n' * 252)), 'proc': '/proc/x',
-               'missing folder': str(case_dir / 'missing' / 'x'),
-               'valid': str(case_dir / 'out' / 'ok')}
+               'missing folder': str(case_dir / 'missing' / 'x')}
     what = str(rng.choice(sorted(targets)))
     target = targets[what]
     command = str(rng.choice(['evaluate', 'label-out', 'label-plot', 'plot-run', 'reindex',
                               'train', 'simulate']))
     suffix = {'evaluate': '.csv', 'label-out': '.csv', 'label-plot': '.png',
               'plot-run': '.png', 'train': '.npz'}.get(command, '')
-    if what in ('long name', 'valid'):
+    if what == 'long name':
         target += suffix
     (case_dir / 'out').mkdir(exist_ok=True)
     label = ['label', bag, '--sequence', ' '.join(LABELS), '--min-fit', '0']

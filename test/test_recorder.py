@@ -296,3 +296,65 @@ def test_a_sigkilled_recorder_leaves_a_bag_that_reindex_rebuilds(tmp_path: Path,
         texts = [reader.deserialize(raw, c.msgtype).data for c, _, raw in reader.messages()
                  if c.topic == '/sim/contact_formation']
     assert texts == [f'cf {k}' for k in range(n)]
+
+
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_a_full_disk_stops_the_recording_cleanly_and_keeps_what_was_flushed(
+        tmp_path: Path, rclpy_context, storage: str):
+    """On a real full file system (a tiny tmpfs): the node keeps running, says so in its log
+    and on /diagnostics, exits 1 when stopped, and every flushed message is a readable bag
+    under the .partial name whose metadata.yaml counts exactly what it holds."""
+    from fs_limits import tiny_filesystem
+
+    from cf_recognition.io.bagread import open_bag
+    log = tmp_path / 'recorder.log'
+    with tiny_filesystem(tmp_path / 'full', 400) as full:
+        out = full / 'recording'
+        proc = subprocess.Popen(
+            [sys.executable, '-m', 'cf_recognition.ros.recorder_node', '--ros-args',
+             '-p', f'output_path:={out}', '-p', f'storage:={storage}',
+             '-p', 'flush_period_s:=0.1'],
+            stdout=log.open('w'), stderr=subprocess.STDOUT, env=os.environ.copy())
+        node = rclpy.create_node('test_filler', context=rclpy_context)
+        statuses = []
+        node.create_subscription(DiagnosticArray, '/diagnostics',
+                                 lambda m: statuses.extend(m.status), 10)
+        executor = SingleThreadedExecutor(context=rclpy_context)
+        executor.add_node(node)
+        try:
+            pub = node.create_publisher(String, 'sim/contact_formation', 100)
+            _wait_for(lambda: pub.get_subscription_count() >= 1, 20.0,
+                      'the recorder to subscribe', proc, log)
+            payload = 'x' * 4000
+            deadline = time.monotonic() + 60.0
+            while 'recording stopped' not in log.read_text():
+                assert time.monotonic() < deadline, log.read_text()
+                assert proc.poll() is None, log.read_text()   # the node never dies of it
+                for _ in range(20):
+                    pub.publish(String(data=payload))
+                executor.spin_once(timeout_sec=0.01)
+            deadline = time.monotonic() + 10.0
+            while not any(s.level == DiagnosticStatus.ERROR and 'disk is full' in s.message
+                          for s in statuses):
+                assert time.monotonic() < deadline, [s.message for s in statuses]
+                executor.spin_once(timeout_sec=0.05)
+            proc.send_signal(signal.SIGINT)
+            assert proc.wait(timeout=20.0) == 1, log.read_text()
+        finally:
+            executor.shutdown()
+            node.destroy_node()
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        text = log.read_text()
+        assert 'kept as a readable, incomplete bag' in text, text
+        assert 'Traceback' not in text, text
+        assert not out.exists()
+        partial = full / 'recording.partial' / 'recording'
+        meta = yaml.safe_load((partial / 'metadata.yaml').read_text())
+        info = meta['rosbag2_bagfile_information']
+        with open_bag(partial) as reader:
+            held = sum(1 for _ in reader.messages())
+            listed = {c.topic: c.msgcount for c in reader.connections}
+        assert held == info['message_count'] == sum(listed.values()) > 0
+        assert listed['/sim/contact_formation'] > 0

@@ -121,101 +121,51 @@ def _standardised(X: np.ndarray) -> np.ndarray:
 
 #: a sample carries a contact when its force exceeds this many run-to-run force errors
 CONTACT_FORCE_STDS = 3.0
-#: covariance regularisation of the held-out judge's Gaussians of the load direction
-#: (standardised over the recording's contact samples)
-HELD_OUT_REG = 1e-3
-#: a CF's Gaussian claims a sample above this quantile of its own samples' log-likelihoods
-HELD_OUT_CLAIM_QUANTILE = 0.01
 #: the CF of no contact
 FREE_SPACE = 'fs'
 
 
-def _gaussian_log_likelihood(Z: np.ndarray, train: np.ndarray) -> np.ndarray:
-    """log N(Z | mean, cov) of one Gaussian fitted to ``train`` (rows), per row of Z."""
-    mean = train.mean(axis=0)
-    cov = np.cov(train, rowvar=False) + HELD_OUT_REG * np.eye(train.shape[1])
-    chol = np.linalg.cholesky(cov)
-    y = np.linalg.solve(chol, (Z - mean).T)
-    return -0.5 * np.sum(y * y, axis=0) - np.sum(np.log(np.diag(chol))) \
-        - 0.5 * train.shape[1] * np.log(2 * np.pi)
-
-
-def contact_features(wrench: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per sample: whether it carries a contact force (T,) and the direction of the load
-    (T, 6): the force's unit vector and the torque per newton of force. Which faces touch sets
-    the direction; how hard they press only the magnitude, which varies between visits."""
-    from cf_recognition.cli.trainer import DEFAULT_WRENCH_BIAS_STD
-    w = np.asarray(wrench, dtype=np.float64)
-    norm = np.linalg.norm(w[:, :3], axis=1)
-    contact = norm > CONTACT_FORCE_STDS * float(np.linalg.norm(DEFAULT_WRENCH_BIAS_STD[:3]))
-    safe = np.where(norm > 0, norm, 1.0)[:, None]
-    return contact, np.hstack([w[:, :3] / safe, w[:, 3:] / safe])
+def contact_load(wrench: np.ndarray) -> np.ndarray:
+    """Per sample, the log of 1 + the force's magnitude (N): contact or not, on a scale where
+    the free-space error and a contact's load are far apart."""
+    return np.log1p(np.linalg.norm(np.asarray(wrench, dtype=np.float64)[:, :3], axis=1))
 
 
 def held_out_fit(wrench: np.ndarray, starts: np.ndarray, ends: np.ndarray,
                  sequence: Sequence[str]) -> tuple[np.ndarray, list[dict]]:
     """Per segment, how well the recording agrees with its CF name (K,), and per segment what
-    its samples look like.
+    its samples look like ('fs' or 'contact').
 
     A model fitted on the proposed labels judges itself (any sequence fits the segments it
-    cut); here a segment is judged by what does not depend on its name: free space (``fs``)
-    carries no contact force and a contact CF does (:func:`contact_features`); a contact CF
-    that occurs more than once must, held out, be most like its own other occurrences among
-    the contact CFs of the sequence (a Gaussian per CF of the load direction, fitted on every
-    other segment); one that occurs once must look like none of the others (no other CF's
-    Gaussian claims its samples: above ``HELD_OUT_CLAIM_QUANTILE`` of that CF's own samples'
-    log-likelihoods). The fit is the fraction of the segment's samples that agree.
+    cut); here a segment is judged by what its name says about the wrench whatever the
+    segmentation: free space (``fs``) carries no contact force, every other CF does. A sample
+    is a contact when its load (:func:`contact_load`) is above the midpoint between the median
+    loads of the *other* free-space and contact segments (the estimate's free-space error
+    varies between runs and poses, so the line is the recording's own), or, when the sequence
+    has no other segment of one kind, above ``CONTACT_FORCE_STDS`` run-to-run force errors.
+    The fit is the fraction of the segment's samples that agree with its name. Which contact
+    CF a segment is cannot be told this way: only ``--model`` judges contact names.
     """
-    contact_abs, direction = contact_features(wrench)
-    if contact_abs.any():     # one scale per feature (the regularisation is in these units)
-        direction = (direction - direction[contact_abs].mean(axis=0)) / np.where(
-            direction[contact_abs].std(axis=0) > 0, direction[contact_abs].std(axis=0), 1.0)
-    load = np.log1p(np.linalg.norm(np.asarray(wrench, dtype=np.float64)[:, :3], axis=1))
+    from cf_recognition.cli.trainer import DEFAULT_WRENCH_BIAS_STD
+
+    load = contact_load(wrench)
+    absolute = np.log1p(CONTACT_FORCE_STDS * float(np.linalg.norm(DEFAULT_WRENCH_BIAS_STD[:3])))
     labels = _labels_of(starts, ends, sequence)
-    names = [cf for cf in dict.fromkeys(sequence) if cf != FREE_SPACE]
-    min_rows = 2 * direction.shape[1] + 2
+    free = labels == FREE_SPACE
     fits, winners = [], []
     for k, (s, e) in enumerate(zip(starts, ends)):
-        cf = sequence[k]
         rest = np.ones(len(labels), dtype=bool)
         rest[s:e] = False
-        # contact or not: nearer the load of the other free-space or the other contact
-        # segments (the estimate's free-space error varies between runs and poses); the
-        # absolute rule when either kind has no other segment
-        free_rest = load[rest & (labels == FREE_SPACE)]
-        touch_rest = load[rest & (labels != FREE_SPACE)]
-        contact = contact_abs
-        if len(free_rest) and len(touch_rest):
-            contact = load > 0.5 * (np.median(free_rest) + np.median(touch_rest))
-        if cf == FREE_SPACE:
-            agree = ~contact[s:e]
-            look = np.where(agree, FREE_SPACE, 'contact')
-        else:
-            agree = contact[s:e].copy()
-            look = np.where(agree, cf, FREE_SPACE).astype(object)
-            judges, ll, claims = [], [], []
-            for name in names:
-                train = direction[rest & contact_abs & (labels == name)]
-                if len(train) >= min_rows:
-                    judges.append(name)
-                    ll.append(_gaussian_log_likelihood(direction[s:e], train))
-                    own = _gaussian_log_likelihood(train, train)
-                    claims.append(ll[-1] >= np.quantile(own, HELD_OUT_CLAIM_QUANTILE))
-            if cf in judges and len(judges) > 1:
-                best = np.array(judges, dtype=object)[np.argmax(np.stack(ll), axis=0)]
-                agree &= best == cf
-                look = np.where(contact[s:e], best, FREE_SPACE)
-            elif cf not in judges and judges:
-                # a CF named once must look like no other contact CF of the sequence
-                claimed = np.stack(claims)
-                by = np.array(judges, dtype=object)[np.argmax(np.stack(ll), axis=0)]
-                taken = claimed.any(axis=0)
-                agree &= ~taken
-                look = np.where(contact[s:e], np.where(taken, by, cf), FREE_SPACE)
+        free_rest, touch_rest = load[rest & free], load[rest & ~free]
+        line = 0.5 * (np.median(free_rest) + np.median(touch_rest)) \
+            if len(free_rest) and len(touch_rest) else absolute
+        contact = load[s:e] > line
+        agree = ~contact if sequence[k] == FREE_SPACE else contact
         fits.append(float(np.mean(agree)) if e > s else 0.0)
-        values, counts = np.unique(np.asarray(look, dtype=str), return_counts=True)
-        winners.append({str(v): int(c) for v, c in sorted(zip(values, counts),
-                                                          key=lambda vc: -vc[1])})
+        n_contact = int(np.count_nonzero(contact))
+        look = {'contact': n_contact, FREE_SPACE: int(e - s) - n_contact}
+        winners.append({name: n for name, n in sorted(look.items(), key=lambda kv: -kv[1])
+                        if n})
     return np.array(fits), winners
 
 
@@ -325,8 +275,8 @@ def propose_labels(dataset, sequence: Sequence[str], model=None, rounds: int = 0
                      boundary_confidence=boundary_confidence(E, alignment, columns, window),
                      fit=fit,
                      fit_by='the given model' if model is not None else
-                     'the other segments (a Gaussian per CF of the wrench, each segment '
-                     'held out)',
+                     'contact or free space, against the other segments\' loads (give '
+                     '--model to judge the contact CFs\' names too)',
                      rounds_run=rounds_run, boundary_shift_s=shifts, winners=winners)
 
 

@@ -52,8 +52,9 @@ CALIBRATION_SEEDS = {'B': (300, 301, 302, 303), 'short': (300, 301, 302, 303), '
 TEST_SEEDS = {'B': (304, 305, 306, 307), 'short': (304, 305, 306, 307), 'A': (301,)}
 #: the threshold sits this far below the lowest right fit of the calibration runs
 MARGIN = 0.05
-#: a labelling is correct when at least this share of its samples has the true label
-CORRECT_ACCURACY = 0.9
+#: a labelling is correct when at least this share of its samples has the true label (the
+#: bootstrap labeller's target in bench/study_labelling.py)
+CORRECT_ACCURACY = 0.97
 RIGHT = 'right, labelled correctly'
 RIGHT_MISALIGNED = 'right, labelled wrongly (refusing is right)'
 

@@ -23,6 +23,8 @@ from cf_recognition.io.bagio import BagWriter  # noqa: E402
 from cf_recognition.io.bagread import open_bag  # noqa: E402
 
 SEQUENCE = ' '.join(fuzzing.LABELS)
+#: label with its fit check off: these tests are about its outputs
+LABEL = ('label', '--min-fit', '0')
 
 
 @pytest.fixture(scope='module')
@@ -53,7 +55,7 @@ def test_no_output_replaces_or_writes_into_an_input(inputs, tmp_path, capsys):
     link.symlink_to(bag / 'run.mcap')
     hard = tmp_path / 'hard.csv'
     os.link(model, hard)
-    label = ['label', bag, '--sequence', SEQUENCE, '--min-fit', '0']
+    label = [*LABEL, bag, '--sequence', SEQUENCE]
     for argv in (['evaluate', model, bag, '--predictions', bag / 'run.mcap'],
                  ['evaluate', model, bag, '--predictions', bag / 'metadata.yaml'],
                  ['evaluate', model, bag, '--predictions', model],
@@ -81,8 +83,8 @@ def test_an_output_of_another_kind_is_never_replaced(inputs, tmp_path, capsys):
     demo.mkdir()
     (demo / 'model.npz').write_text('not a model\n')
     _one_line_error(capsys, 'evaluate', model, bag, '--predictions', text)
-    _one_line_error(capsys, 'label', bag, '--sequence', SEQUENCE, '--min-fit', '0', '--out', text, '--no-plot')
-    _one_line_error(capsys, 'label', bag, '--sequence', SEQUENCE, '--min-fit', '0', '--out', tmp_path / 's.csv',
+    _one_line_error(capsys, *LABEL, bag, '--sequence', SEQUENCE, '--out', text, '--no-plot')
+    _one_line_error(capsys, *LABEL, bag, '--sequence', SEQUENCE, '--out', tmp_path / 's.csv',
                     '--plot', png)
     _one_line_error(capsys, 'plot-run', bag, '--out', png)
     assert 'not a model' in _one_line_error(capsys, 'demo', '--out', demo)
@@ -103,7 +105,7 @@ def test_names_too_long_with_the_writers_suffix_are_one_line(inputs, tmp_path, c
                                          tmp_path / name, '--no-progress')
     assert 'too long' in _one_line_error(capsys, 'evaluate', model, bag, '--predictions',
                                          tmp_path / f'{name}.csv')
-    assert 'too long' in _one_line_error(capsys, 'label', bag, '--sequence', SEQUENCE, '--min-fit', '0', '--out',
+    assert 'too long' in _one_line_error(capsys, *LABEL, bag, '--sequence', SEQUENCE, '--out',
                                          tmp_path / f'{name}.csv', '--no-plot')
     assert 'too long' in _one_line_error(capsys, 'reindex', bag, '-o', tmp_path / name)
     assert 'too long' in _one_line_error(capsys, 'plot-run', bag, '--out',
@@ -116,8 +118,8 @@ def test_outputs_into_a_read_only_folder_are_one_line(inputs, tmp_path, capsys):
     with read_only_folder(tmp_path / 'ro') as ro:
         for argv in (['evaluate', model, bag, '--predictions', ro / 'p.csv'],
                      ['evaluate', model, bag, '--plots', ro / 'plots'],
-                     ['label', bag, '--sequence', SEQUENCE, '--min-fit', '0', '--out', ro / 's.csv'],
-                     ['label', bag, '--sequence', SEQUENCE, '--min-fit', '0', '--out', tmp_path / 's.csv',
+                     [*LABEL, bag, '--sequence', SEQUENCE, '--out', ro / 's.csv'],
+                     [*LABEL, bag, '--sequence', SEQUENCE, '--out', tmp_path / 's.csv',
                       '--plot', ro / 's.png'],
                      ['plot-run', bag, '--out', ro / 'f.png'],
                      ['reindex', bag, '-o', ro / 'again'],
@@ -136,7 +138,7 @@ def test_file_outputs_on_a_full_disk_keep_what_was_there(inputs, tmp_path, capsy
         fill(full)
         for argv in (['evaluate', model, bag, '--predictions', full / 'p.csv'],
                      ['evaluate', model, bag, '--predictions', full / 'new.csv'],
-                     ['label', bag, '--sequence', SEQUENCE, '--min-fit', '0', '--out', full / 's.csv',
+                     [*LABEL, bag, '--sequence', SEQUENCE, '--out', full / 's.csv',
                       '--no-plot'],
                      ['plot-run', bag, '--out', full / 'f.png']):
             assert 'disk is full' in _one_line_error(capsys, *argv)

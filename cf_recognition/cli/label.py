@@ -13,10 +13,13 @@ the least-squares piecewise-constant fit with as many segments as the sequence h
 Writes the segmentation file (rows ``start,end,cf`` in seconds from the bag start, which
 ``train --labels`` reads; boundaries halfway between the last sample of one CF and the first of
 the next), a Figure-2-style PNG with the proposed bands, and prints per boundary a confidence
-(``core.alignment.boundary_confidence``) and per segment its fit (the fraction of its samples
-the model, over all its CFs, names as the segment's CF). A segment whose fit is below
+(``core.alignment.boundary_confidence``) and per segment its fit: with ``--model``, the
+fraction of its samples the model, over all its CFs, names as the segment's CF; without, the
+fraction that agree with its name on contact against free space (:func:`held_out_fit`: a
+model fitted on the proposed labels would fit any sequence). A segment whose fit is below
 ``--min-fit`` means the sequence does not fit the recording there: an error naming it, and
-nothing is written. ``--labels-topic`` compares with a ground-truth topic (label accuracy and
+nothing is written. ``--sequence`` may not name ``unknown``, ``other`` or a CF twice in a
+row. ``--labels-topic`` compares with a ground-truth topic (label accuracy and
 boundary errors).
 """
 from __future__ import annotations
@@ -41,6 +44,9 @@ HELP = 'propose the segmentation of a recording with a known CF sequence (forced
 
 DEFAULT_MIN_DURATION_S = 0.3
 DEFAULT_MIN_FIT = 0.8
+#: the default --min-fit without --model (the fit is then contact against free space), as
+#: bench/calibrate_label_fit.py calibrates it on simulated runs
+DEFAULT_MIN_FIT_CONTACT = 0.9
 DEFAULT_CONFIDENCE_WINDOW_S = 0.25
 #: grid points of the change-point bootstrap (its cost is quadratic in them)
 BOOTSTRAP_GRID_POINTS = 1000
@@ -298,7 +304,9 @@ def check_fit(labelling: Labelling, min_fit: float) -> None:
     raise CFRecognitionError(
         f'the sequence does not fit the recording (fit judged by {labelling.fit_by}, '
         f'--min-fit {min_fit:g}): ' + '; '.join(parts) +
-        '. Check the sequence against the recording (a CF missing or out of order?)')
+        '. Check the sequence against the recording (a CF missing or out of order?)'
+        + ('' if labelling.fit_by == 'the given model' else
+           ', or the boundaries found are off: try --rounds 3, or --model'))
 
 
 def truth_in_sequence(truth: np.ndarray, sequence: Sequence[str], min_samples: int) -> np.ndarray:
@@ -395,9 +403,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--min-duration-s', type=float, default=DEFAULT_MIN_DURATION_S,
                         metavar='S', help='shortest CF occurrence (default '
                                           f'{DEFAULT_MIN_DURATION_S})')
-    parser.add_argument('--min-fit', type=float, default=DEFAULT_MIN_FIT, metavar='F',
+    parser.add_argument('--min-fit', type=float, default=None, metavar='F',
                         help='refuse when a segment has fewer than this fraction of samples '
-                             f'that look like its CF (default {DEFAULT_MIN_FIT}; 0: never)')
+                             f'that look like its CF (default {DEFAULT_MIN_FIT} with --model, '
+                             f'{DEFAULT_MIN_FIT_CONTACT} without; 0: never)')
     parser.add_argument('--components', type=int, default=1, metavar='N',
                         help='Gaussian components per CF of the re-estimated models (default 1)')
     parser.add_argument('--reg-covar', type=float, default=1e-6, metavar='V',
@@ -433,6 +442,8 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
 
     out = out if out is not None else sys.stdout
     sequence = parse_sequence(args.sequence)
+    if args.min_fit is None:
+        args.min_fit = DEFAULT_MIN_FIT if args.model is not None else DEFAULT_MIN_FIT_CONTACT
     if not 0.0 <= args.min_fit <= 1.0:
         raise CFRecognitionError(f'--min-fit must be in [0, 1], got {args.min_fit}')
     png = check_outputs(args)

@@ -74,6 +74,8 @@ def bag_info(path: str | Path) -> BagInfo:
     if not path.is_dir():
         raise DatasetError(f'{path} is not a rosbag2 directory')
     try:
+        if not (path / 'metadata.yaml').is_file():
+            raise DatasetError(f'{path} is not a rosbag2 recording: no metadata.yaml')
         check_bag_files(path)      # the metadata's schema first: its values are used below
         meta = _metadata(path)
         files = [str(f) for f in meta.get('relative_file_paths') or []]

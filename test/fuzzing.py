@@ -708,8 +708,14 @@ def release_mounts() -> None:
 
 def output_cases(root: Path, fixtures: dict, base: Path, add) -> list[dict]:
     """Every output option aimed at an input, at a file of another kind, into a read-only
-    folder, onto a full disk and with a name too long: each one clear line, nothing lost."""
-    bag, model = fixtures['bag'], fixtures['model']
+    folder, onto a full disk and with a name too long: each one clear line, nothing lost.
+    They get their own copy of the bag and the model: a guard that fails destroys that copy
+    (its data_loss verdict), never the inputs of the other cases."""
+    own = base / 'output_inputs'
+    own.mkdir()
+    bag, model = str(own / 'run'), str(own / 'model.npz')
+    shutil.copytree(fixtures['bag'], bag)
+    shutil.copy2(fixtures['model'], model)
     out = base / 'out'
     sequence = ' '.join(LABELS)
     label = ['label', bag, '--sequence', sequence, '--min-fit', '0']

@@ -28,9 +28,9 @@ from pathlib import Path
 
 import numpy as np
 
-from cf_recognition.cli.argtypes import seconds
 from cf_recognition.errors import DatasetError
 from cf_recognition.io.bagio import LABEL_TOPIC, TRUE_WRENCH_TOPIC, WRENCH_TOPIC
+from cf_recognition.io.dataset import MAX_SPAN_S
 from cf_recognition.names import OTHER
 
 HELP = ('error statistics of /fri/wrench against /sim/true_wrench in simulated bags, per CF '
@@ -184,14 +184,15 @@ def format_table(rows: list[dict], lag_s: float) -> str:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('bags', nargs='+', help='rosbag2 directories from `cf-recognition '
                         'simulate` (with /sim/true_wrench)')
-    parser.add_argument('--lag-s', type=seconds, default=1.0,
+    parser.add_argument('--lag-s', type=float, default=1.0,
                         help='lag of the error autocorrelation (s, default 1)')
     parser.add_argument('--json', action='store_true', help='print the rows as JSON')
 
 
 def run(args: argparse.Namespace) -> int:
-    if not (math.isfinite(args.lag_s) and args.lag_s > 0):
-        raise DatasetError(f'--lag-s {args.lag_s} must be a positive number of seconds')
+    if not (math.isfinite(args.lag_s) and 0 < args.lag_s <= MAX_SPAN_S):
+        raise DatasetError(f'--lag-s {args.lag_s} must be a number of seconds in (0, '
+                           f'{MAX_SPAN_S:g}]')
     bags = [read_pairs(b) for b in args.bags]
     rows = error_statistics(bags, args.lag_s)
     bias = run_to_run_bias(bags)

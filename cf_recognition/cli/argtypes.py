@@ -41,16 +41,3 @@ def nonnegative_float(text: str) -> float:
     if value < 0:
         raise argparse.ArgumentTypeError(f'expected a number >= 0, got {text!r}')
     return value
-
-
-#: longest duration a command-line option in seconds accepts: a day (int64 nanoseconds hold
-#: far more, but nothing here spans longer)
-MAX_SECONDS = 86400.0
-
-
-def seconds(text: str) -> float:
-    """A duration in s: finite, > 0 and at most MAX_SECONDS (it becomes int64 nanoseconds)."""
-    value = positive_float(text)
-    if value > MAX_SECONDS:
-        raise argparse.ArgumentTypeError(f'expected at most {MAX_SECONDS:g} s, got {text!r}')
-    return value

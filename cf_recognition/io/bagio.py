@@ -266,9 +266,7 @@ class _FlushableWriter(Writer):
     def flushed_metadata(self, counts: dict[int, int], start_ns: int, end_ns: int) -> str:
         """metadata.yaml text of the messages ``counts`` (connection id -> count) spanning
         ``start_ns``..``end_ns``: what a recording stopped by a failed write holds."""
-        import io
-
-        from ruamel.yaml import YAML
+        import yaml
 
         storage = self.storage
         assert storage is not None
@@ -297,11 +295,7 @@ class _FlushableWriter(Writer):
             'custom_data': None,
             'ros_distro': ros_distro(),
         }
-        yaml = YAML(typ='safe')
-        yaml.default_flow_style = False
-        stream = io.StringIO()
-        yaml.dump({'rosbag2_bagfile_information': info}, stream)
-        return stream.getvalue()
+        return yaml.safe_dump({'rosbag2_bagfile_information': info}, default_flow_style=False)
 
 
 class BagWriter:

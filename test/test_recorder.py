@@ -325,6 +325,9 @@ def test_a_full_disk_stops_the_recording_cleanly_and_keeps_what_was_flushed(
             pub = node.create_publisher(String, 'sim/contact_formation', 100)
             _wait_for(lambda: pub.get_subscription_count() >= 1, 20.0,
                       'the recorder to subscribe', proc, log)
+            for k in range(10):           # a few messages flushed before the disk fills
+                pub.publish(String(data=f'cf {k}'))
+            time.sleep(1.0)
             payload = 'x' * 4000
             deadline = time.monotonic() + 60.0
             while 'recording stopped' not in log.read_text():

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from rosbags.highlevel import AnyReader
 
 from cf_recognition.io.bagio import TYPESTORE
@@ -149,12 +150,26 @@ def test_recorder_keeps_everything_published_before_the_signal(
                 '/recognizer/posterior': n_recognizer}
     with AnyReader([out], default_typestore=TYPESTORE) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}
+        # /diagnostics is a default topic: it holds the recorder's own status at least
+        assert counts.pop('/diagnostics', 0) >= 1, counts
         assert set(counts) == set(expected), counts
         # Everything the node received is in the bag: its own closing count equals the file's.
         closing = re.search(r'closed \S+: (.*)', log.read_text())
         assert closing, log.read_text()
         logged = dict(item.split(': ') for item in closing.group(1).strip().split(', '))
+        logged.pop('/diagnostics', None)
         assert {t: int(n) for t, n in logged.items() if int(n)} == counts
+        # as rosbag2 records: each topic with its publishers' offered QoS from the graph
+        # (this test's publishers: reliable, volatile; discovery carries no history)
+        for conn in reader.connections:
+            if conn.topic in expected:
+                offered = [(q.reliability.name, q.durability.name)
+                           for q in conn.ext.offered_qos_profiles]
+                assert offered and set(offered) == {('RELIABLE', 'VOLATILE')}, (conn.topic,
+                                                                                offered)
+        meta = yaml.safe_load((out / 'metadata.yaml').read_text())
+        assert meta['rosbag2_bagfile_information']['ros_distro'] == (
+            os.environ.get('ROS_DISTRO') or 'jazzy')
         # Reliable topics lose nothing (the bag's own counts), best-effort ones may lose a few
         # in transit on a loaded machine.
         for topic in ('/sim/contact_formation', '/recognizer/contact_formation',
@@ -261,7 +276,8 @@ def test_a_sigkilled_recorder_leaves_a_bag_that_reindex_rebuilds(tmp_path: Path,
         storage = tmp_path / 'recording.partial' / 'recording' / 'recording.mcap'
 
         def all_on_disk() -> bool:
-            return storage.exists() and len(recover(storage.parent).messages) == n
+            return storage.exists() and recover(storage.parent).counts().get(
+                '/sim/contact_formation') == n
         # No close, no signal the recorder could catch: only its periodic flush writes them.
         _wait_for(all_on_disk, 20.0, 'the recorder to flush every message', proc, log)
         proc.send_signal(signal.SIGKILL)
@@ -277,5 +293,71 @@ def test_a_sigkilled_recorder_leaves_a_bag_that_reindex_rebuilds(tmp_path: Path,
                             capture_output=True, text=True, timeout=60)
     assert result.returncode == 0, result.stderr
     with AnyReader([out], default_typestore=TYPESTORE) as reader:
-        texts = [reader.deserialize(raw, c.msgtype).data for c, _, raw in reader.messages()]
+        texts = [reader.deserialize(raw, c.msgtype).data for c, _, raw in reader.messages()
+                 if c.topic == '/sim/contact_formation']
     assert texts == [f'cf {k}' for k in range(n)]
+
+
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_a_full_disk_stops_the_recording_cleanly_and_keeps_what_was_flushed(
+        tmp_path: Path, rclpy_context, storage: str):
+    """On a real full file system (a tiny tmpfs): the node keeps running, says so in its log
+    and on /diagnostics, exits 1 when stopped, and every flushed message is a readable bag
+    under the .partial name whose metadata.yaml counts exactly what it holds."""
+    from fs_limits import tiny_filesystem
+
+    from cf_recognition.io.bagread import open_bag
+    log = tmp_path / 'recorder.log'
+    with tiny_filesystem(tmp_path / 'full', 400) as full:
+        out = full / 'recording'
+        proc = subprocess.Popen(
+            [sys.executable, '-m', 'cf_recognition.ros.recorder_node', '--ros-args',
+             '-p', f'output_path:={out}', '-p', f'storage:={storage}',
+             '-p', 'flush_period_s:=0.1'],
+            stdout=log.open('w'), stderr=subprocess.STDOUT, env=os.environ.copy())
+        node = rclpy.create_node('test_filler', context=rclpy_context)
+        statuses = []
+        node.create_subscription(DiagnosticArray, '/diagnostics',
+                                 lambda m: statuses.extend(m.status), 10)
+        executor = SingleThreadedExecutor(context=rclpy_context)
+        executor.add_node(node)
+        try:
+            pub = node.create_publisher(String, 'sim/contact_formation', 100)
+            _wait_for(lambda: pub.get_subscription_count() >= 1, 20.0,
+                      'the recorder to subscribe', proc, log)
+            for k in range(10):           # a few messages flushed before the disk fills
+                pub.publish(String(data=f'cf {k}'))
+            time.sleep(1.0)
+            payload = 'x' * 4000
+            deadline = time.monotonic() + 60.0
+            while 'recording stopped' not in log.read_text():
+                assert time.monotonic() < deadline, log.read_text()
+                assert proc.poll() is None, log.read_text()   # the node never dies of it
+                for _ in range(20):
+                    pub.publish(String(data=payload))
+                executor.spin_once(timeout_sec=0.01)
+            deadline = time.monotonic() + 10.0
+            while not any(s.level == DiagnosticStatus.ERROR and 'disk is full' in s.message
+                          for s in statuses):
+                assert time.monotonic() < deadline, [s.message for s in statuses]
+                executor.spin_once(timeout_sec=0.05)
+            proc.send_signal(signal.SIGINT)
+            assert proc.wait(timeout=20.0) == 1, log.read_text()
+        finally:
+            executor.shutdown()
+            node.destroy_node()
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        text = log.read_text()
+        assert 'kept as a readable, incomplete bag' in text, text
+        assert 'Traceback' not in text, text
+        assert not out.exists()
+        partial = full / 'recording.partial' / 'recording'
+        meta = yaml.safe_load((partial / 'metadata.yaml').read_text())
+        info = meta['rosbag2_bagfile_information']
+        with open_bag(partial) as reader:
+            held = sum(1 for _ in reader.messages())
+            listed = {c.topic: c.msgcount for c in reader.connections}
+        assert held == info['message_count'] == sum(listed.values()) > 0
+        assert listed['/sim/contact_formation'] > 0

@@ -13,16 +13,20 @@ the least-squares piecewise-constant fit with as many segments as the sequence h
 Writes the segmentation file (rows ``start,end,cf`` in seconds from the bag start, which
 ``train --labels`` reads; boundaries halfway between the last sample of one CF and the first of
 the next), a Figure-2-style PNG with the proposed bands, and prints per boundary a confidence
-(``core.alignment.boundary_confidence``) and per segment its fit (the fraction of its samples
-the model, over all its CFs, names as the segment's CF). A segment whose fit is below
+(``core.alignment.boundary_confidence``) and per segment its fit: with ``--model``, the
+fraction of its samples the model, over all its CFs, names as the segment's CF; without, the
+fraction that agree with its name on contact against free space (:func:`held_out_fit`: a
+model fitted on the proposed labels would fit any sequence). A segment whose fit is below
 ``--min-fit`` means the sequence does not fit the recording there: an error naming it, and
-nothing is written. ``--labels-topic`` compares with a ground-truth topic (label accuracy and
+nothing is written. ``--sequence`` may not name ``unknown``, ``other`` or a CF twice in a
+row. ``--labels-topic`` compares with a ground-truth topic (label accuracy and
 boundary errors).
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
 import sys
 from collections.abc import Sequence
@@ -33,11 +37,16 @@ from typing import TextIO
 import numpy as np
 
 from cf_recognition.errors import CFRecognitionError, DatasetError, FeatureError
+from cf_recognition.io.outputs import atomic_file, check_output_file, is_png, starts_with
+from cf_recognition.names import OTHER, UNKNOWN
 
 HELP = 'propose the segmentation of a recording with a known CF sequence (forced alignment)'
 
 DEFAULT_MIN_DURATION_S = 0.3
 DEFAULT_MIN_FIT = 0.8
+#: the default --min-fit without --model (the fit is then contact against free space), as
+#: bench/calibrate_label_fit.py calibrates it on simulated runs
+DEFAULT_MIN_FIT_CONTACT = 0.9
 DEFAULT_CONFIDENCE_WINDOW_S = 0.25
 #: grid points of the change-point bootstrap (its cost is quadratic in them)
 BOOTSTRAP_GRID_POINTS = 1000
@@ -50,6 +59,16 @@ def parse_sequence(text: str) -> list[str]:
     if not names:
         raise CFRecognitionError('--sequence is empty: give the CFs in the order the recording '
                                  'visits them, e.g. "fs v-f fs"')
+    repeated = [a for a, b in zip(names, names[1:]) if a == b]
+    if repeated:
+        raise CFRecognitionError(f'--sequence names {repeated[0]!r} twice in a row: one visit '
+                                 'of a CF is one name (a CF cannot follow itself)')
+    reserved = sorted({name for name in names if name in (OTHER, UNKNOWN)})
+    if reserved:
+        raise CFRecognitionError(
+            f'--sequence names {", ".join(map(repr, reserved))}: {OTHER!r} marks transitions '
+            f'and {UNKNOWN!r} rejected samples, neither is a CF train can learn; name the CFs '
+            'the recording visits')
     return names
 
 
@@ -104,6 +123,56 @@ def _contact_scale(wrench: np.ndarray) -> np.ndarray:
 def _standardised(X: np.ndarray) -> np.ndarray:
     scale = X.std(axis=0)
     return (X - X.mean(axis=0)) / np.where(scale > 0, scale, 1.0)
+
+
+#: a sample carries a contact when its force exceeds this many run-to-run force errors
+CONTACT_FORCE_STDS = 3.0
+#: the CF of no contact
+FREE_SPACE = 'fs'
+
+
+def contact_load(wrench: np.ndarray) -> np.ndarray:
+    """Per sample, the log of 1 + the force's magnitude (N): contact or not, on a scale where
+    the free-space error and a contact's load are far apart."""
+    return np.log1p(np.linalg.norm(np.asarray(wrench, dtype=np.float64)[:, :3], axis=1))
+
+
+def held_out_fit(wrench: np.ndarray, starts: np.ndarray, ends: np.ndarray,
+                 sequence: Sequence[str]) -> tuple[np.ndarray, list[dict]]:
+    """Per segment, how well the recording agrees with its CF name (K,), and per segment what
+    its samples look like ('fs' or 'contact').
+
+    A model fitted on the proposed labels judges itself (any sequence fits the segments it
+    cut); here a segment is judged by what its name says about the wrench whatever the
+    segmentation: free space (``fs``) carries no contact force, every other CF does. A sample
+    is a contact when its load (:func:`contact_load`) is above the midpoint between the median
+    loads of the *other* free-space and contact segments (the estimate's free-space error
+    varies between runs and poses, so the line is the recording's own), or, when the sequence
+    has no other segment of one kind, above ``CONTACT_FORCE_STDS`` run-to-run force errors.
+    The fit is the fraction of the segment's samples that agree with its name. Which contact
+    CF a segment is cannot be told this way: only ``--model`` judges contact names.
+    """
+    from cf_recognition.cli.trainer import DEFAULT_WRENCH_BIAS_STD
+
+    load = contact_load(wrench)
+    absolute = np.log1p(CONTACT_FORCE_STDS * float(np.linalg.norm(DEFAULT_WRENCH_BIAS_STD[:3])))
+    labels = _labels_of(starts, ends, sequence)
+    free = labels == FREE_SPACE
+    fits, winners = [], []
+    for k, (s, e) in enumerate(zip(starts, ends)):
+        rest = np.ones(len(labels), dtype=bool)
+        rest[s:e] = False
+        free_rest, touch_rest = load[rest & free], load[rest & ~free]
+        line = 0.5 * (np.median(free_rest) + np.median(touch_rest)) \
+            if len(free_rest) and len(touch_rest) else absolute
+        contact = load[s:e] > line
+        agree = ~contact if sequence[k] == FREE_SPACE else contact
+        fits.append(float(np.mean(agree)) if e > s else 0.0)
+        n_contact = int(np.count_nonzero(contact))
+        look = {'contact': n_contact, FREE_SPACE: int(e - s) - n_contact}
+        winners.append({name: n for name, n in sorted(look.items(), key=lambda kv: -kv[1])
+                        if n})
+    return np.array(fits), winners
 
 
 def _labels_of(starts: np.ndarray, ends: np.ndarray, sequence: Sequence[str]) -> np.ndarray:
@@ -196,19 +265,24 @@ def propose_labels(dataset, sequence: Sequence[str], model=None, rounds: int = 0
     judge = model if model is not None else last_model
     E, columns = emissions(judge)
     labels = _labels_of(alignment.starts, alignment.ends, sequence)
-    winner = np.argmax(E, axis=1)
-    names = list(judge.labels)
-    winners = []
-    for s, e in zip(alignment.starts, alignment.ends):
-        values, counts = np.unique(winner[s:e], return_counts=True)
-        winners.append({names[v]: int(c) for v, c in sorted(zip(values, counts),
-                                                          key=lambda vc: -vc[1])})
+    if model is not None:
+        fit = segment_fit(E, alignment, columns)
+        winner = np.argmax(E, axis=1)
+        names = list(judge.labels)
+        winners = []
+        for s, e in zip(alignment.starts, alignment.ends):
+            values, counts = np.unique(winner[s:e], return_counts=True)
+            winners.append({names[v]: int(c) for v, c in sorted(zip(values, counts),
+                                                              key=lambda vc: -vc[1])})
+    else:
+        fit, winners = held_out_fit(ds.wrench, alignment.starts, alignment.ends, sequence)
     return Labelling(sequence=sequence, time_s=time_s, order=order, starts=alignment.starts,
                      ends=alignment.ends, labels=labels,
                      boundary_confidence=boundary_confidence(E, alignment, columns, window),
-                     fit=segment_fit(E, alignment, columns),
+                     fit=fit,
                      fit_by='the given model' if model is not None else
-                     'a model fitted on the proposed labels',
+                     'contact or free space, against the other segments\' loads (give '
+                     '--model to judge the contact CFs\' names too)',
                      rounds_run=rounds_run, boundary_shift_s=shifts, winners=winners)
 
 
@@ -230,7 +304,9 @@ def check_fit(labelling: Labelling, min_fit: float) -> None:
     raise CFRecognitionError(
         f'the sequence does not fit the recording (fit judged by {labelling.fit_by}, '
         f'--min-fit {min_fit:g}): ' + '; '.join(parts) +
-        '. Check the sequence against the recording (a CF missing or out of order?)')
+        '. Check the sequence against the recording (a CF missing or out of order?)'
+        + ('' if labelling.fit_by == 'the given model' else
+           ', or the boundaries found are off: try --rounds 3, or --model'))
 
 
 def truth_in_sequence(truth: np.ndarray, sequence: Sequence[str], min_samples: int) -> np.ndarray:
@@ -278,10 +354,33 @@ def write_segmentation(path: Path, labelling: Labelling, header: Sequence[str] =
                      f'{segments[k + 1][2]}, confidence {conf:.3f}')
     lines += [f'{start:.6f},{end:.6f},{cf}' for start, end, cf in segments]
     path = Path(path)
-    tmp = path.with_name(f'.{path.name}.tmp')
-    tmp.write_text('\n'.join(lines) + '\n', encoding='utf-8')
-    tmp.replace(path)
+    with atomic_file(path, '--out', 'w', encoding='utf-8') as fh:
+        fh.write('\n'.join(lines) + '\n')
     return path
+
+
+#: the first line of a segmentation file label writes (what --out may replace)
+SEGMENTATION_HEADER = 'start,end,cf'
+is_segmentation_file = starts_with(SEGMENTATION_HEADER.encode())
+
+
+def check_outputs(args) -> Path | None:
+    """Before any work: --out and the PNG (None with --no-plot) may replace no input and no
+    file of another kind, and must be writable names (see io.outputs)."""
+    inputs = [p for p in (args.bag, args.model) if p is not None]
+    check_output_file(args.out, inputs, '--out', kind=is_segmentation_file,
+                      kind_name='a segmentation file (start,end,cf)')
+    if args.no_plot:
+        return None
+    png = Path(args.plot) if args.plot is not None else Path(args.out).with_suffix('.png')
+    option = '--plot' if args.plot is not None else '--plot (OUT with .png)'
+    if png.suffix.lower() != '.png':
+        raise CFRecognitionError(f'{option} {png}: the plot is a PNG: name a file ending in '
+                                 '.png')
+    if os.path.abspath(png) == os.path.abspath(args.out):
+        raise CFRecognitionError(f'{option} {png} is also --out: name another file')
+    check_output_file(png, [*inputs, args.out], option, kind=is_png, kind_name='a PNG')
+    return png
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -304,9 +403,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--min-duration-s', type=float, default=DEFAULT_MIN_DURATION_S,
                         metavar='S', help='shortest CF occurrence (default '
                                           f'{DEFAULT_MIN_DURATION_S})')
-    parser.add_argument('--min-fit', type=float, default=DEFAULT_MIN_FIT, metavar='F',
+    parser.add_argument('--min-fit', type=float, default=None, metavar='F',
                         help='refuse when a segment has fewer than this fraction of samples '
-                             f'that look like its CF (default {DEFAULT_MIN_FIT}; 0: never)')
+                             f'that look like its CF (default {DEFAULT_MIN_FIT} with --model, '
+                             f'{DEFAULT_MIN_FIT_CONTACT} without; 0: never)')
     parser.add_argument('--components', type=int, default=1, metavar='N',
                         help='Gaussian components per CF of the re-estimated models (default 1)')
     parser.add_argument('--reg-covar', type=float, default=1e-6, metavar='V',
@@ -342,10 +442,11 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
 
     out = out if out is not None else sys.stdout
     sequence = parse_sequence(args.sequence)
+    if args.min_fit is None:
+        args.min_fit = DEFAULT_MIN_FIT if args.model is not None else DEFAULT_MIN_FIT_CONTACT
     if not 0.0 <= args.min_fit <= 1.0:
         raise CFRecognitionError(f'--min-fit must be in [0, 1], got {args.min_fit}')
-    if args.out.is_dir():
-        raise CFRecognitionError(f'--out {args.out} is a directory: name a .csv file')
+    png = check_outputs(args)
     model = load_model(args.model) if args.model is not None else None
     from cf_recognition.cli.trainer import parse_fixture_pose
 
@@ -371,14 +472,13 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
               f'from {source}, {labelling.rounds_run} re-estimation round(s), minimum duration '
               f'{args.min_duration_s:g} s']
     written = [write_segmentation(args.out, labelling, header)]
-    if not args.no_plot:
+    if png is not None:
         from cf_recognition.cli import plots
         from cf_recognition.core.features import FeatureExtractor
 
         ds = dataset.subset(labelling.order)
         X = FeatureExtractor.fitted(ds.quaternion).transform(ds.wrench, ds.position,
                                                              ds.quaternion)
-        png = args.plot or args.out.with_suffix('.png')
         written.append(plots.figure2_segmentation(
             png, labelling.time_s, X, labelling.segments(), labelling.boundary_confidence,
             truth=None if comparison is None else truth,

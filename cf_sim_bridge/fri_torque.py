@@ -52,39 +52,8 @@ runs on the same robot, as the paper's demonstrations did); offsets and noise co
 generator. Simplification: the estimate's Jacobian is the exact one (PyBullet's); the
 calibration error enters the pose only.
 
-Where the default values come from (see also README.md, "The simulated FRI"):
-
-- ``encoder_resolution_rad`` 0.01 deg: DLR quotes its LWR link-side joint position sensor at
-  0.01 deg (DLR Institute of Robotics and Mechatronics, LWR III joint description).
-- ``torque_offset_nm`` 0.25 % of each axis's maximum torque (iiwa 7 R800: 176, 176, 110, 110,
-  110, 40, 40 N m; 0.44 N m on axes 1-2): an assumption, an eighth of the +-2 % joint torque
-  accuracy KUKA quotes for the iiwa (a worst-case figure we could not re-check here), for
-  sensors that drift between zeroings. ``offset_time_constant_s`` 60 s: an assumption
-  (thermal drift, slow against a 60-s task).
-- ``coulomb_friction_nm`` 0.1 N m on axes 1-2 down to 0.02 N m on axes 6-7,
-  ``viscous_friction_nm_s_per_rad`` 0.05-0.01 N m s/rad, ``friction_velocity_rad_s``
-  0.01 rad/s: assumptions. The torque sensors sit behind the gears (link side), so the gear
-  (harmonic drive) friction, the largest in such a joint, is not in their reading; what remains
-  is the output bearing and seals and the model's residual, a small fraction of it.
-- ``load_mass_error_kg`` 30 g and ``load_com_error_m`` a few mm: assumptions, a load entered
-  from a scale and a CAD model (the older ideal model used the same 30 g).
-- ``torque_noise_nm`` 0.05 N m: an assumption (strain-gauge sensors, about 0.03-0.1 % of the
-  range).
-- ``damping_max`` 0.05: an assumption, a common value of damped least squares.
-  ``singular_threshold`` 0.04: measured here, the smallest singular value of this arm's J at
-  the cube centre stays within 0.089-0.199 over task 'short' seed 11 (force and torque rows
-  mixed, so about 0.1 is this arm's regular floor, not a singularity); the damping starts
-  where sigma_min has fallen well below that, towards a stretched elbow or aligned wrist.
-- ``lowpass_time_constant_s`` 15 ms: the older model's, the lag of the controller's estimate.
-- ``link_position_error_m`` 0.1 mm, ``link_orientation_error_rad`` 0.1 mrad,
-  ``joint_offset_error_rad`` 0.01 deg: assumptions of the order of the iiwa's repeatability
-  (+-0.1 mm, data sheet) for a calibrated robot.
-- ``encoder_noise_rad``: 0.002 deg, an assumption (below the resolution).
-The published picture these should match in kind: Osburg et al. (2022, Frontiers in Robotics
-and AI 9:892916) call the joint-torque-based contact wrench of most robots "severely
-incorrect"; on the iiwa 7 R800 a learned correction cut the manufacturer's force error by about
-57 % and removed many high outliers, i.e. most of that error is systematic (configuration- and
-load-dependent), not noise.
+Where the default values come from, each with its source or stated as an assumption:
+docs/simulator.md, "FRI parameters and their sources".
 
 This module imports no rclpy; PyBullet only for the URDF path.
 """

@@ -27,11 +27,11 @@ World frame, per control step, with ramp(t) a minimum-jerk ramp over the settlin
 - ``s_i(t)`` in [0, 1]: near a plane the hand steadies its motion along the plane's normal —
   a human approaching a surface slows down — so along that axis the velocity and random terms
   fade out linearly over the last ``NEAR_PLANE_M`` (10 mm) of clearance (the cube's, from its
-  pose). Without it the hand pushed the cube onto the floor from a 3.6 mm hover for 30 ms and
-  off again before the press (task 'short' seed 7).
+  pose). Without it the hand could push the cube onto a plane and off again while it hovers
+  just above it before a press.
 - ``p_i(t)``: while the cube touches a plane that the current segment presses, the hand helps
-  hold the contact: a push into the plane of ``guidance_press_fraction`` (20 %) of the plane's
-  force set-point, varying by +-``PUSH_VARIATION`` (50 %) of itself (another sinusoid sum),
+  hold the contact: a push into the plane of ``guidance_press_fraction`` (0.2) of the plane's
+  force set-point, varying by +-``PUSH_VARIATION`` (0.5) of itself (another sinusoid sum),
   low-pass filtered (``PUSH_TIME_CONSTANT_S``, 0.15 s) as it starts and ends. It never pulls.
 
 What the FRI then shows. Its estimate is the net external wrench on the cube, contact plus hand.

@@ -134,7 +134,7 @@ def mixture_marginal_density(classifier, cf_index: int, feature_index: int,
 
 def mixture_marginal_range(classifier, cf_index: int, feature_index: int,
                            n_sd: float = 3.0) -> tuple[float, float]:
-    """Raw-unit range (lo, hi) covering mean +- n_sd sd of every component with weight > 1%."""
+    """Raw-unit range (lo, hi): mean +- n_sd sd of every component of weight above 0.01."""
     w, mu, sd = marginal_components(classifier, cf_index, feature_index)
     keep = w > 0.01
     return float(np.min(mu[keep] - n_sd * sd[keep])), float(np.max(mu[keep] + n_sd * sd[keep]))
@@ -155,9 +155,9 @@ def figure5_histograms(path: str | Path, features: np.ndarray, classifier, cf: s
     for j, name in enumerate(feature_names):
         ax = axes[j // cols, j % cols]
         values = features[:, j]
-        # Bins over the central 99% of the samples (a stray sample must not squash them), the
-        # density over that and the mixture's own central range (they differ when the model
-        # was fitted on another run).
+        # Bins between the 0.005 and 0.995 quantiles of the samples (a stray sample must not
+        # squash them), the density over that and the mixture's own central range (they
+        # differ when the model was fitted on another run).
         lo, hi = np.quantile(values, [0.005, 0.995])
         if not hi > lo:
             lo, hi = lo - 0.5, hi + 0.5

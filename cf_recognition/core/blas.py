@@ -27,7 +27,7 @@ def one_blas_thread():
     """Context manager that limits BLAS to one thread (a no-op without threadpoolctl).
 
     The ``ThreadpoolController`` is built once (building one scans the loaded libraries,
-    ~0.2 ms); entering the returned context costs ~10 us.
+    the costly part); entering the returned context is cheap.
     """
     global _CONTROLLER
     if ThreadpoolController is None:

@@ -517,7 +517,7 @@ def sample_poses(mode: str, wrench_ns: np.ndarray, pose_ns: np.ndarray, poses: n
     a, b = before_c[index_w], after_c[index_w]
     out = poses[b].copy()
     between = ~exact[index_w]
-    for k in np.flatnonzero(between):  # slerp per sample; offline, 10^5 samples in ~0.2 s
+    for k in np.flatnonzero(between):  # slerp per sample: only the wrench samples between two poses
         out[k] = interpolate_pose(int(t[a[k]]), poses[a[k]], int(t[b[k]]), poses[b[k]],
                                   int(w[index_w[k]]))
     counts[STALE_POSE] = int(np.count_nonzero(stale))

@@ -47,7 +47,7 @@ PARAMETERS: tuple[Param, ...] = (
     Param('expected_wrench_frame', '', 'Required header.frame_id of fri/wrench; empty = any.'),
     Param('expected_pose_frame', '', 'Required header.frame_id of fri/pose; empty = any.'),
     Param('qos_depth', 100, 'History depth of the sensor-data subscriptions: what waits while '
-          'the node is busy (a model reload takes 10-30 ms: 30 samples at 1 kHz).',
+          'the node is busy (during a model reload, for example).',
           read_only=True, range=(1, 1000)),
     Param('publish_values', True, 'Also publish ~/log_likelihoods and ~/posterior.'),
     Param('smoothing', 'none', "Temporal smoothing of the posterior: 'none' or 'hmm' (a sticky "

@@ -6,22 +6,20 @@ mu_cj(x_j) = exp(-(x_j - m_cj)^2 / (2 s_cj^2)) with m_cj the CF's mean of the (s
 signal and s_cj^2 its variance plus ``reg_covar`` (the variance floor of CFClassifier and
 GaussianBayes too, so a signal constant within a CF does not give a zero width). The AND is a
 t-norm over the D signals; the rule with the highest firing strength wins. Training is only
-means and variances, hence the paper's 0.003 s (Table 2).
+means and variances, hence the paper's near-zero training time (Table 2).
 
 t-norms (option ``t_norm``), both computed in the log domain so nothing underflows:
 
 * ``'min'`` (default) — Mamdani's minimum, the classic conventional fuzzy classifier:
   log strength = min_j log mu_cj = -max_j z_cj^2 / 2. A CF is judged by its worst-fitting
   signal alone and the other signals are ignored; this discards most of the evidence, and it
-  is the t-norm a CSR as low as the paper's 38.5% suggests.
+  is the t-norm the paper's low CFC figure (Table 1) suggests.
 * ``'product'`` — the algebraic product: log strength = -sum_j z_cj^2 / 2, i.e. a diagonal
   Gaussian naive Bayes without its normalisation term -sum_j log s_cj.
 
-``cf-recognition compare`` prints both (rows ``CFC`` and ``CFC (product)``). Measured: on skewed
-synthetic 7-CF data (10^4 samples, 12-D) min 82% vs product 86%; on simulated task A (train seed 1,
-test seed 2) both 37% with the default variance floor (every sample falls to ``fs``: the other
-CFs' memberships are far narrower than the run-to-run change of pose), and within 4 points of
-each other with larger floors or less run variation.
+``cf-recognition compare`` prints both (rows ``CFC`` and ``CFC (product)``); with the default
+variance floor on simulated runs, most samples fall to ``fs``, because the other CFs'
+memberships are far narrower than the run-to-run change of pose (figures: docs/results.md).
 """
 from __future__ import annotations
 

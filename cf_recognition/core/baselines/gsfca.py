@@ -1,6 +1,7 @@
 """GS-FCA: Takagi-Sugeno fuzzy models on fuzzy clusters tuned by the Gravitational Search Algorithm.
 
-The paper's strongest rival (its reference [17]: CSR 92.4%, 692.758 s of training).
+The paper's strongest rival (its reference [17]; its figures are in the paper's Tables 1 and 2,
+which ``cf-recognition compare`` prints beside ours).
 
 Design, per CF c (one model per CF, the paper's Eq. 3 mapping x -> y_c):
 

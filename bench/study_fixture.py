@@ -25,12 +25,16 @@ from pathlib import Path
 import numpy as np
 
 from cf_recognition.cli.evaluator import predict_dataset, register_fixture
-from cf_recognition.cli.trainer import train_model
 from cf_recognition.core.fixture import FixturePose
 from cf_recognition.core.registration import FixtureRegistration
 from cf_recognition.io.dataset import load_dataset
+from cf_recognition.training import DEFAULT, Features
 from cf_sim_bridge.record import simulate_to_bag
 from cf_sim_bridge.tasks import load_task
+
+#: the default recipe with the pose in the stand's frame, and in the robot's base frame
+FIXTURE_FRAME = DEFAULT.replace(features=Features('fixture'))
+BASE_FRAME = DEFAULT.replace(features=Features('base'))
 
 MOVE = {'fixture_offset_m': [0.02, 0.02, 0.003], 'fixture_yaw_deg': 5.0}
 
@@ -92,8 +96,8 @@ def main() -> int:
                               for j in range(args.demos)])
         moved = load_dataset(bag(args.cache, 'Amoved', moved_task, base + 11 + k), keep_other=True)
         same = load_dataset(bag(args.cache, 'A', 'A', base + 21 + k), keep_other=True)
-        fixture_model, _ = train_model(train, pose_frame='fixture')
-        paper_model, _ = train_model(train, pose_frame='base')
+        fixture_model, _ = train(train, FIXTURE_FRAME)
+        paper_model, _ = train(train, BASE_FRAME)
         truth = FixturePose.from_values(np.concatenate([moved.fixture_position[0],
                                                         moved.fixture_quaternion[0]]))
         home = fixture_model.extractor.training_fixture
@@ -161,10 +165,8 @@ def main() -> int:
             last = t
 
     # per-sample cost: the bound fixture frame and the registration, beside the base frame
-    fixture_model, _ = train_model(load_dataset(bag(args.cache, 'A', 'A', base + 1)),
-                                   pose_frame='fixture')
-    paper_model, _ = train_model(load_dataset(bag(args.cache, 'A', 'A', base + 1)),
-                                 pose_frame='base')
+    fixture_model, _ = train(load_dataset(bag(args.cache, 'A', 'A', base + 1)), FIXTURE_FRAME)
+    paper_model, _ = train(load_dataset(bag(args.cache, 'A', 'A', base + 1)), BASE_FRAME)
     moved = load_dataset(bag(args.cache, 'Amoved', moved_task, base + 11))
     bound = fixture_model.extractor.bound(fixture_model.extractor.training_fixture)
     n = len(moved)

@@ -12,15 +12,9 @@ B run, none of them a training run of any pair. Methods, all on the same feature
   ``--contact-pose-spread``);
 * ``--contact-pose-spread 0``: the same without the contact poses widened;
 * ``--load-ramp 0``: the default without the load-ramp copies;
-* ``free space diagonal only``: the default with free space chosen among diagonal mixtures
-  only (``train_model(free_space_covariance=['diag'])``; measured, not the default);
 * ``--wrench-bias-std 0``: the same without the widening;
 * ``--cv-folds recordings``: the default with the folds of leaving one recording out only
   (with one demonstration the same as the default);
-* ``--reg-covar auto``: the default with a covariance floor chosen per CF as well
-  (``selection.FLOOR_CANDIDATES``; the default before it was measured to do worse);
-* ``10 samples per parameter``: the default with the cap on components of the usual rule of
-  thumb (``CFClassifier(samples_per_parameter=10)``; the default before 20);
 * ``default, loglik``: the same, choosing by held-out log-likelihood (``--cv-score loglik``);
 * ``default + tied, spherical``: the default with the tied and spherical covariance types
   among the candidates;
@@ -58,6 +52,7 @@ import sys
 import time
 import warnings
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -121,15 +116,10 @@ def main() -> int:
     from threadpoolctl import threadpool_limits
 
     from cf_recognition.cli.evaluator import predict_dataset
-    from cf_recognition.cli.trainer import (
-        _dwell_time_s,
-        estimate_sample_rate_hz,
-        fitted_extractor,
-        train_model,
-    )
     from cf_recognition.core.baselines import SGB
-    from cf_recognition.core.selection import FLOOR_CANDIDATES
     from cf_recognition.io.dataset import load_dataset
+    from cf_recognition.training import DEFAULT, PAPER, CrossValidation, Fixed, train
+    from cf_recognition.training.train import fitted_extractor
 
     n = args.pairs
     pairs = [(base, p) for base in args.seed_base for p in range(1, n + 1)]
@@ -144,23 +134,19 @@ def main() -> int:
             cache[key] = load_dataset([str(paths[b]) for b in bags])
         return cache[key]
 
+    cv = CrossValidation()
     methods = {
-        'default': {},
-        '--contact-pose-spread 0': {'contact_pose_spread': 0.0},
-        '--load-ramp 0': {'load_ramp': 0.0},
-        'free space diagonal only': {'free_space_covariance': ['diag']},
-        '--wrench-bias-std 0': {'wrench_bias_std': None},
-        '--cv-folds recordings': {'cv_scheme': 'recordings'},
-        '--reg-covar auto': {'reg_covar_candidates': FLOOR_CANDIDATES},
-        '10 samples per parameter': {'samples_per_parameter': 10.0},
-        'default, loglik': {'cv_criterion': 'loglik'},
-        'default + tied, spherical': {'covariance_candidates': ('full', 'tied', 'diag',
-                                                                'spherical')},
-        '--preset paper': {'n_components': 3, 'wrench_bias_std': None, 'load_ramp': 0.0,
-                           'contact_pose_spread': 0.0},
-        '--components 1': {'n_components': 1},
-        'single-Gaussian Bayes': {'n_components': 1, 'wrench_bias_std': None, 'load_ramp': 0.0,
-                                  'contact_pose_spread': 0.0},
+        'default': DEFAULT,
+        '--contact-pose-spread 0': DEFAULT.without('contact_poses'),
+        '--load-ramp 0': DEFAULT.without('load_ramp'),
+        '--wrench-bias-std 0': DEFAULT.without('run_offset'),
+        '--cv-folds recordings': DEFAULT.replace(selection=replace(cv, folds='recordings')),
+        'default, loglik': DEFAULT.replace(selection=replace(cv, criterion='loglik')),
+        'default + tied, spherical': DEFAULT.replace(selection=replace(
+            cv, covariance_types=('full', 'tied', 'diag', 'spherical'))),
+        '--preset paper': PAPER,
+        '--components 1': DEFAULT.replace(selection=Fixed(1)),
+        'single-Gaussian Bayes': PAPER.replace(selection=Fixed(1)),
     }
     rows = collections.defaultdict(list)       # (method, demos, task) -> [csr]
     by_run = {}                                # (method, demos, task, pair) -> csr
@@ -175,16 +161,14 @@ def main() -> int:
                      3: [('A', base + 1 + (p - 1 + j) % n) for j in range(3)]}
         tests = {'A': ('A', base + 10 + p), 'B': ('B', base + 20 + p)}
         for demos, bags in demo_sets.items():
-            for name, kw in methods.items():
+            for name, recipe in methods.items():
                 t0 = time.perf_counter()
                 if name == 'default':
                     cache.pop(tuple(bags), None)
                 data = dataset(bags)  # read inside the timing for the default
-                rate = estimate_sample_rate_hz(data.stamps_ns, data.source)
                 with warnings.catch_warnings():
                     warnings.simplefilter('ignore')
-                    model, _ = train_model(data, rejection_quantile=None, metadata={
-                        'dwell_time_s': _dwell_time_s(data, rate)}, **kw)
+                    model, _ = train(data, recipe.replace(rejection_quantile=None))
                 if name == 'default':
                     times[demos].append(time.perf_counter() - t0)
                 clf = model.classifier
@@ -235,11 +219,8 @@ def main() -> int:
                 by_run[('SGB', demos, task, pair)] = value
         print(f'  pair {pairs.index(pair) + 1}/{len(pairs)} done', file=sys.stderr, flush=True)
 
-    order = ['default', '--contact-pose-spread 0', '--load-ramp 0', 'free space diagonal only',
-             '--wrench-bias-std 0',
-             '--cv-folds recordings', '--reg-covar auto',
-             '10 samples per parameter',
-             'default, loglik',
+    order = ['default', '--contact-pose-spread 0', '--load-ramp 0', '--wrench-bias-std 0',
+             '--cv-folds recordings', 'default, loglik',
              'default + tied, spherical', '--preset paper', '--components 1',
              'single-Gaussian Bayes', 'SGB', 'default + hmm']
     print(f'CSR on held-out runs, median / worst over {len(pairs)} pairs (%)')

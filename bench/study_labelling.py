@@ -44,8 +44,8 @@ import numpy as np
 
 from cf_recognition.cli.evaluator import evaluate_model
 from cf_recognition.cli.label import DEFAULT_MIN_FIT, compare_with_truth, propose_labels
-from cf_recognition.cli.trainer import train_model
 from cf_recognition.io.dataset import load_dataset, load_recording
+from cf_recognition.training import DEFAULT, Fixed, train
 
 SEQUENCE = 'fs v-f fs e-f fs ef-2f f-f 2f-2f 3f-3f f-f fs'.split()
 TRAIN_SEED = 100
@@ -88,7 +88,8 @@ def main() -> int:
     simulated(out, DEV_SEED)
     test_bags = [simulated(out, s) for s in args.test_seeds]
     train_set = load_dataset([train_bag])
-    models = {f'model ({k} comp.)': train_model(train_set, n_components=k)[0] for k in (1, 3)}
+    models = {f'model ({k} comp.)': train(train_set, DEFAULT.replace(selection=Fixed(k)))[0]
+              for k in (1, 3)}
     models['no model (change points)'] = None
 
     recordings = {bag: load_recording(bag) for bag in test_bags}
@@ -133,8 +134,8 @@ def main() -> int:
             auto.labels = labelling.labels
             true_set = load_dataset([train_run])
             test_set = load_dataset([test_run], keep_other=True)
-            csr_auto = evaluate_model(train_model(auto)[0], test_set)['csr']
-            csr_true = evaluate_model(train_model(true_set)[0], test_set)['csr']
+            csr_auto = evaluate_model(train(auto)[0], test_set)['csr']
+            csr_true = evaluate_model(train(true_set)[0], test_set)['csr']
             gap = 100 * (csr_true - csr_auto)
             gaps.setdefault(f'{name}, {rounds} rounds', []).append(gap)
             print(f'{name + f", {rounds} rounds":<34} {train_run.name:>9} {test_run.name:>8} '

@@ -1,6 +1,7 @@
 """The import directions of docs/architecture.md ("Layers"), checked on every module's source.
 
-core <- io <- ros, cli; the simulator (cf_sim_bridge) on top; cf_recognition never imports it.
+core <- training <- io <- ros, cli; the simulator (cf_sim_bridge) on top; cf_recognition never
+imports it.
 Every import statement counts, also those inside functions: a lazy import is still a
 dependency of the layer.
 """
@@ -16,15 +17,20 @@ ROOT = Path(__file__).resolve().parents[1]
 #: layer -> the cf_recognition layers it may import (errors and names are leaves anyone uses)
 ALLOWED_LAYERS = {
     'core': {'core'},
-    'io': {'core', 'io'},
-    'ros': {'core', 'io', 'ros'},
-    'cli': {'core', 'io', 'cli'},
+    'training': {'core', 'training'},
+    'io': {'core', 'training', 'io'},
+    'ros': {'core', 'training', 'io', 'ros'},
+    'cli': {'core', 'training', 'io', 'cli'},
 }
 #: layer -> third-party top-level packages it must not import
 FORBIDDEN_PACKAGES = {
     'core': {'rclpy', 'rosbags', 'pybullet', 'pybullet_data', 'matplotlib', 'yaml',
              'builtin_interfaces', 'geometry_msgs', 'std_msgs', 'std_srvs', 'diagnostic_msgs',
              'rcl_interfaces', 'lifecycle_msgs', 'sensor_msgs', 'cf_sim_bridge'},
+    'training': {'rclpy', 'rosbags', 'pybullet', 'pybullet_data', 'matplotlib', 'yaml',
+                 'builtin_interfaces', 'geometry_msgs', 'std_msgs', 'std_srvs',
+                 'diagnostic_msgs', 'rcl_interfaces', 'lifecycle_msgs', 'sensor_msgs',
+                 'cf_sim_bridge'},
     'io': {'rclpy', 'pybullet', 'pybullet_data', 'matplotlib', 'geometry_msgs', 'std_msgs',
            'diagnostic_msgs', 'sensor_msgs', 'rcl_interfaces', 'cf_sim_bridge'},
     'ros': {'pybullet', 'pybullet_data', 'matplotlib', 'cf_sim_bridge'},

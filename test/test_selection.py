@@ -29,7 +29,6 @@ from cf_recognition.core.model_io import (
     write_arrays,
 )
 from cf_recognition.core.selection import (
-    FLOOR_CANDIDATES,
     component_parameters,
     make_folds,
     supported_components,
@@ -279,7 +278,7 @@ def test_train_json_is_one_object_with_the_validation(tmp_path, capsys, bag):
     assert result['train_s'] == pytest.approx(result['read_s'] + result['fit_s'])
     assert 'cross-validated CSR' in err and 'cross-validated CSR' not in out
     model = load_model(tmp_path / 'm.npz')
-    assert model.metadata['settings']['selection'] == 'cv'
+    assert model.metadata['recipe']['selection']['method'] == 'cv'
     assert model.classifier.cv_report_['selected'] == result['selected']
 
 
@@ -321,25 +320,22 @@ def test_cv_folds_option(tmp_path, capsys, bag):
     assert status == 2 and '--cv-folds are for --selection cv' in err
 
 
-def test_the_floor_is_chosen_only_with_reg_covar_auto(tmp_path, capsys, bag):
+def test_the_floor_is_chosen_only_when_the_recipe_lists_floors(tmp_path, capsys, bag):
+    from cf_recognition.io.dataset import load_dataset
+    from cf_recognition.training import DEFAULT, CrossValidation, train
     status, out, err = _cli(capsys, 'train', bag, '--out', tmp_path / 'd.npz', '--json')
     assert status == 0, err
     tried = {row[0]['reg_covar'] for rows in
              load_model(tmp_path / 'd.npz').classifier.cv_report_['scores'].values()
              for row in rows}
     assert tried == {1e-6}                       # the default: no floor beyond the base
-    status, out, err = _cli(capsys, 'train', bag, '--out', tmp_path / 'a.npz', '--json',
-                            '--reg-covar', 'auto')
-    assert status == 0, err
-    report = load_model(tmp_path / 'a.npz').classifier.cv_report_
+    floors = (1e-6, 1e-3, 1e-2)
+    model, _ = train(load_dataset(bag), DEFAULT.replace(
+        selection=CrossValidation(reg_covars=floors)))
+    report = model.classifier.cv_report_
     tried = {row[0]['reg_covar'] for rows in report['scores'].values() for row in rows}
-    assert tried == set(FLOOR_CANDIDATES)
-    assert {s['reg_covar'] for s in json.loads(out)['selected'].values()} <= tried
-    for extra in (['--components', '2'], ['--selection', 'bic'],
-                  ['--structure', 'per_signal']):
-        status, out, err = _cli(capsys, 'train', bag, '--out', tmp_path / 'x.npz',
-                                '--reg-covar', 'auto', *extra)
-        assert status == 2 and '--reg-covar auto is chosen by the cross-validation' in err
+    assert tried == set(floors)
+    assert {s['reg_covar'] for s in report['selected'].values()} <= tried
     with pytest.raises(SystemExit) as stop:
-        cli.main(['train', str(bag), '--out', str(tmp_path / 'x.npz'), '--reg-covar', 'lots'])
-    assert stop.value.code == 2 and "got 'lots' (or 'auto')" in capsys.readouterr().err
+        cli.main(['train', str(bag), '--out', str(tmp_path / 'x.npz'), '--reg-covar', 'auto'])
+    assert stop.value.code == 2 and "got 'auto'" in capsys.readouterr().err

@@ -59,8 +59,8 @@ def test_train_then_evaluate_well_separated_cfs(tmp_path: Path, capsys, bags, st
     assert model.labels == ('2f-2f', 'f-f', 'fs', 'v-f')
     meta = model.metadata
     assert meta['sources'] == [str(bags[f'train_{storage}'].resolve())]
-    assert meta['settings']['n_components'] == 'auto' and meta['settings']['structure'] == 'joint'
-    assert meta['settings']['selection'] == 'cv' and 'cross-validated CSR' in out
+    assert meta['recipe']['name'] == 'default' and meta['recipe']['structure'] == 'joint'
+    assert meta['recipe']['selection']['method'] == 'cv' and 'cross-validated CSR' in out
     assert meta['dataset']['other'] == 5 * 4 and meta['dataset']['kept'] == 930 - 20
     assert set(meta['timing_s']) >= {'read_s', 'fit_s', 'features_s', 'total_s'}
 
@@ -216,7 +216,7 @@ def test_plots_rejection_and_auto_components(tmp_path: Path, capsys, bags):
     assert status == 0, err
     model = load_model(model_path)
     assert model.classifier.n_components == 'auto'
-    assert model.metadata['settings']['n_components'] == 'auto'
+    assert model.metadata['recipe']['selection']['method'] == 'cv'
     counts = [r['n_components'] for r in model.classifier.fit_report_]
     assert all(1 <= k <= 8 for k in counts)
 

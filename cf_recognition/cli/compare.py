@@ -1,15 +1,17 @@
 """``cf-recognition compare``: the paper's Tables 1 and 2, EM-GMM and its rivals on the same data.
 
 Every method is trained on the same samples of ``--train`` (read once with
-:func:`cf_recognition.io.dataset.load_dataset`, features from one :class:`FeatureExtractor` fitted
-on the training quaternions) and scored on ``--test`` (the paper's second run of task A) and,
-optionally, on ``--test-b`` (task B, with models trained on task A only: the paper's
+:func:`cf_recognition.io.dataset.load_dataset`, features from the extractor ``train`` fits,
+``training.train.fitted_extractor``) and scored on ``--test`` (the paper's second run of task
+A) and, optionally, on ``--test-b`` (task B, with models trained on task A only: the paper's
 sequence-independence test, Figures 6-7).
 
 * CSR (classification success rate) = share of test samples whose predicted CF equals the
   ground truth, over the samples of CFs the methods were trained on (as ``cf-recognition
   evaluate`` counts it); ``other`` samples are dropped by the reader as in training, and test
   samples of a CF the training data lacks are left out and named in the output.
+* The 'EM-GMM' row is the classifier of the recipe ``train`` uses (``training.DEFAULT``), so
+  its CSR is what ``train`` + ``evaluate`` give on the same bags.
 * Training time = wall time of ``fit(X, labels)`` on the extracted features (reading and
   feature extraction excluded, the same for every method), BLAS limited to one thread.
 
@@ -20,6 +22,7 @@ missing for SGB, a singular fit, ...) is reported in its row; the others still r
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -32,6 +35,8 @@ from cf_recognition.cli.argtypes import nonnegative_float
 from cf_recognition.cli.inputs import overlap_warnings, print_warnings
 from cf_recognition.core.blas import one_blas_thread
 from cf_recognition.errors import CFRecognitionError
+from cf_recognition.training.recipe import DEFAULT, PAPER, CrossValidation, Fixed, Recipe
+from cf_recognition.training.train import NOMINAL_SAMPLE_RATE_HZ
 
 HELP = ('train EM-GMM and the paper\'s baselines (GS-FCA, SGB, CFC, single-Gaussian Bayes) on '
         'the same bags and print Table 1 (CSR) and Table 2 (training time) beside the paper\'s')
@@ -64,40 +69,46 @@ class MethodResult:
     error: str | None = None
 
 
-def method_factories(n_components: int | str = 'auto', reg_covar: float | None = None
+def em_recipe(recipe: Recipe, n_components: int | str = 'auto',
+              reg_covar: float | None = None) -> Recipe:
+    """The recipe of the 'EM-GMM' row: ``recipe`` with ``--components`` and ``--reg-covar``
+    (None: the recipe's own), without rejection thresholds (the tables do not reject)."""
+    recipe = recipe.replace(rejection_quantile=None)
+    if n_components != 'auto':
+        recipe = recipe.replace(selection=Fixed(int(n_components), 'full'))
+    if reg_covar is not None:
+        recipe = recipe.replace(reg_covar=float(reg_covar))
+        if isinstance(recipe.selection, CrossValidation):
+            recipe = recipe.replace(selection=dataclasses.replace(
+                recipe.selection, reg_covars=(float(reg_covar),)))
+    return recipe
+
+
+def method_factories(recipe: Recipe = DEFAULT, n_components: int | str = 'auto',
+                     reg_covar: float | None = None, blocks: dict | None = None,
+                     n_features: int = 12, sample_rate_hz: float = NOMINAL_SAMPLE_RATE_HZ
                      ) -> dict[str, Callable[[], object]]:
     """Method name -> zero-argument constructor of an unfitted classifier, in table order.
 
-    'EM-GMM' is what ``cf-recognition train`` builds by default (``n_components='auto'``:
-    per CF, components, covariance type and regularisation chosen by cross-validation across
-    the training bags; every component widened by the run-to-run wrench offset,
-    ``DEFAULT_WRENCH_BIAS_STD``; each contact CF fitted with load-ramp copies,
-    ``DEFAULT_LOAD_RAMP``; contact poses widened, ``DEFAULT_CONTACT_POSE_SPREAD``),
-    'EM-GMM (paper)' the paper's model (three full components per
-    CF, fixed, not widened: ``train --preset paper``), whose figures the paper's columns
-    hold.
+    'EM-GMM' is the classifier ``recipe`` fits (default :data:`~cf_recognition.training.DEFAULT`,
+    what ``cf-recognition train`` builds) with ``n_components`` and ``reg_covar`` in place of
+    its own (:func:`em_recipe`), 'EM-GMM (paper)' the paper's model
+    (:data:`~cf_recognition.training.PAPER`, ``train --preset paper``), whose figures the
+    paper's columns hold. ``blocks`` and ``n_features``: the extractor's; ``sample_rate_hz``:
+    the training data's (the recipe's times in samples).
     ``reg_covar`` (standardised units) is the variance floor of every density-based method
-    (EM-GMM, CFC, Gaussian Bayes; with 'auto' the only floor tried); None keeps each class's
-    default (1e-6; 'auto' chooses among several).
+    (EM-GMM, CFC, Gaussian Bayes); None keeps each one's default (1e-6).
     """
-    from cf_recognition.cli.trainer import (
-        DEFAULT_CONTACT_POSE_SPREAD,
-        DEFAULT_LOAD_RAMP,
-        DEFAULT_WRENCH_BIAS_STD,
-        bias_vector,
-    )
     from cf_recognition.core.baselines import CFC, GSFCA, SGB, GaussianBayes
-    from cf_recognition.core.classifier import CFClassifier
-    from cf_recognition.core.features import FEATURE_NAMES
+    from cf_recognition.core.features import FEATURE_BLOCKS
+    from cf_recognition.training.train import classifier_for
+    blocks = FEATURE_BLOCKS if blocks is None else blocks
     reg = {} if reg_covar is None else {'reg_covar': float(reg_covar)}
-    em_reg = {**reg, 'bias_std': bias_vector(DEFAULT_WRENCH_BIAS_STD, len(FEATURE_NAMES)),
-              'load_ramp': DEFAULT_LOAD_RAMP,
-              'contact_pose_spread': DEFAULT_CONTACT_POSE_SPREAD}
-    if n_components == 'auto' and reg_covar is not None:
-        em_reg['reg_covar_candidates'] = [float(reg_covar)]
+    em = em_recipe(recipe, n_components, reg_covar)
+    paper = PAPER.replace(rejection_quantile=None, seed=recipe.seed, **reg)
     return {
-        'EM-GMM': lambda: CFClassifier(n_components=n_components, **em_reg),
-        'EM-GMM (paper)': lambda: CFClassifier(n_components=3, **reg),
+        'EM-GMM': lambda: classifier_for(em, blocks, n_features, sample_rate_hz),
+        'EM-GMM (paper)': lambda: classifier_for(paper, blocks, n_features, sample_rate_hz),
         'GS-FCA': GSFCA,
         'SGB': SGB,
         'CFC': lambda: CFC(t_norm='min', **reg),
@@ -226,8 +237,8 @@ def _unknown_labels(labels: np.ndarray, known: Sequence[str]) -> dict[str, int]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from cf_recognition.core.features import FeatureExtractor
     from cf_recognition.io.dataset import load_dataset
+    from cf_recognition.training.train import estimate_sample_rate_hz, fitted_extractor
 
     progress = sys.stderr.isatty() and not args.json
     overlaps = overlap_warnings(
@@ -235,10 +246,13 @@ def run(args: argparse.Namespace) -> int:
         [('training', 'test'), ('training', 'test-b')])
     print_warnings(overlaps)
     train = load_dataset(args.train, progress=progress)
-    extractor = FeatureExtractor.fitted(train.quaternion)
+    recipe = DEFAULT
+    # the features ``train`` fits on, for every method alike
+    extractor = fitted_extractor(train, recipe.features.pose_frame)
+    rate = estimate_sample_rate_hz(train.stamps_ns, train.source) or NOMINAL_SAMPLE_RATE_HZ
 
     def features(dataset):
-        return extractor.transform(dataset.wrench, dataset.position, dataset.quaternion)
+        return dataset.features(extractor)
 
     tests = {}
     test = load_dataset(args.test, progress=progress)
@@ -248,7 +262,8 @@ def run(args: argparse.Namespace) -> int:
         tests['csr_b'] = (features(test_b), test_b.labels)
     X = features(train)
     train_labels = sorted(set(train.labels.tolist()))
-    factories = method_factories(args.components, args.reg_covar)
+    factories = method_factories(recipe, args.components, args.reg_covar, extractor.blocks,
+                                 X.shape[1], rate)
     results = compare_methods(X, train.labels, tests, factories, groups=train.source)
 
     if args.json:

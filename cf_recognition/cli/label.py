@@ -96,7 +96,7 @@ def _contact_scale(wrench: np.ndarray) -> np.ndarray:
     change of its load. s is the run-to-run wrench error of the trainer's default
     (``DEFAULT_WRENCH_BIAS_STD``): below it the wrench is the sensor's own error.
     """
-    from cf_recognition.cli.trainer import DEFAULT_WRENCH_BIAS_STD
+    from cf_recognition.training.recipe import DEFAULT_WRENCH_BIAS_STD
     scale = np.asarray(DEFAULT_WRENCH_BIAS_STD, dtype=np.float64)
     return np.sign(wrench) * np.log1p(np.abs(wrench) / scale)
 
@@ -126,7 +126,6 @@ def propose_labels(dataset, sequence: Sequence[str], model=None, rounds: int = 0
     it stops early when no boundary moves. Fit and confidence come from the given model, or
     without one from the last model fitted (the change points' own fit when ``rounds`` is 0).
     """
-    from cf_recognition.cli.trainer import estimate_sample_rate_hz, train_model
     from cf_recognition.core.alignment import (
         AlignmentError,
         boundary_confidence,
@@ -134,6 +133,8 @@ def propose_labels(dataset, sequence: Sequence[str], model=None, rounds: int = 0
         segment_fit,
         viterbi_align,
     )
+    from cf_recognition.training import DEFAULT, Fixed, train
+    from cf_recognition.training.train import estimate_sample_rate_hz
 
     sequence = list(sequence)
     if rounds < 0:
@@ -181,8 +182,9 @@ def propose_labels(dataset, sequence: Sequence[str], model=None, rounds: int = 0
     for r in range(fit_rounds):
         labelled = ds.subset(np.arange(len(ds)))
         labelled.labels = _labels_of(alignment.starts, alignment.ends, sequence)
-        last_model, _ = train_model(labelled, n_components=components, reg_covar=reg_covar,
-                                    random_state=seed, rejection_quantile=None)
+        last_model, _ = train(labelled, DEFAULT.replace(
+            selection=Fixed(components), reg_covar=reg_covar, seed=seed,
+            rejection_quantile=None))
         if r >= rounds:          # rounds == 0 without a model: fit only, to score the bootstrap
             break
         E, columns = emissions(last_model)

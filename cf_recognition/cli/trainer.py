@@ -31,43 +31,35 @@ from cf_recognition.cli.argtypes import nonnegative_float, nonnegative_int
 from cf_recognition.cli.inputs import overlap_warnings, print_warnings
 from cf_recognition.core.mixture.gaussian import COVARIANCE_TYPES
 from cf_recognition.core.pairing import DEFAULT_MAX_POSE_AGE_S, PAIR_EXACT, PAIRING_MODES
-from cf_recognition.core.selection import (
-    DEFAULT_FOLD_SCHEME,
-    FLOOR_CANDIDATES,
-    FOLD_SCHEMES,
-    SAMPLES_PER_PARAMETER,
-)
-from cf_recognition.errors import CFRecognitionError, DatasetError, TrainingError
+from cf_recognition.core.selection import SAMPLES_PER_PARAMETER
+from cf_recognition.errors import CFRecognitionError, DatasetError
 from cf_recognition.io.outputs import check_output_path
-from cf_recognition.names import OTHER
+from cf_recognition.training.recipe import (
+    BIC,
+    DEFAULT,
+    DEFAULT_CONTACT_POSE_SPREAD,
+    DEFAULT_LOAD_RAMP,
+    DEFAULT_REJECTION_QUANTILE,
+    DEFAULT_WRENCH_BIAS_STD,
+    FOLD_SCHEMES,
+    PAPER,
+    ContactPoses,
+    CrossValidation,
+    Features,
+    Fixed,
+    LoadRamp,
+    Recipe,
+    RunOffset,
+)
 
 HELP = 'train the EM-GMM CF classifier from rosbag2 recordings (labels: topic or segmentation file)'
 
 #: suffixes that make a --labels value a segmentation file rather than a topic name
 SEGMENTATION_SUFFIXES = ('.csv', '.txt', '.yaml', '.yml')
 
-#: default quantile of a CF's own training log-likelihoods below which a sample is unknown
-DEFAULT_REJECTION_QUANTILE = 0.001
-#: Standard deviation (force N, torque N m, per axis) of the wrench offset that differs from one
-#: run to the next: every component's covariance is widened by it (CFClassifier ``bias_std``).
-#: The value is the simulated joint-torque FRI's, as `cf-recognition fri-error` measures it
-#: against the true wrench (RMS of the per-run per-CF mean errors) on development runs A 201-205
-#: and B 211-213 (programmed motion): a property of the sensor, chosen by no classifier score.
-#: For a real robot, the spread of the wrench it reports at rest in free space over several
-#: runs is the figure (docs/architecture.md, "Run-to-run wrench bias").
-DEFAULT_WRENCH_BIAS_STD = (0.87, 0.87, 0.87, 0.40, 0.40, 0.40)
-#: Share of load-ramp copies added to each contact CF's samples (CFClassifier ``load_ramp``):
-#: a contact that starts or ends in free space spends 8.4 % of its samples below 90 % of the
-#: load it holds in the simulated programmed runs, and the copies' loads, s ~ U(0, 1) of the
-#: held one, stand for those samples (docs/architecture.md, "Load ramps", has the count).
-DEFAULT_LOAD_RAMP = 0.1
-#: How far beyond its demonstrated poses a contact is expected (CFClassifier
-#: ``contact_pose_spread``): each contact CF's pose covariance is multiplied by 1 + c, however
-#: many recordings: the next run's place on the contact's manifold is modelled as the
-#: demonstrations' moved by an offset whose covariance is c times the CF's own pose covariance,
-#: one offset per task sequence, which repeats of one program share (docs/architecture.md,
-#: "Contact poses", has the model and the development runs that chose c = 1).
-DEFAULT_CONTACT_POSE_SPREAD = 1.0
+#: the recipe constants, for the help texts and the commands that quote them
+__all__ = ['DEFAULT_CONTACT_POSE_SPREAD', 'DEFAULT_LOAD_RAMP', 'DEFAULT_REJECTION_QUANTILE',
+           'DEFAULT_WRENCH_BIAS_STD', 'recipe_from_args', 'run']
 
 
 def _components(value: str):
@@ -101,16 +93,6 @@ def wrench_bias_std(value: str) -> tuple[float, ...]:
     if len(values) == 2:
         values = [values[0]] * 3 + [values[1]] * 3
     return tuple(values)
-
-
-def _reg_covar(value: str):
-    """--reg-covar: a non-negative finite float, or 'auto' (the cross-validation's floors)."""
-    if value.strip().lower() == 'auto':
-        return 'auto'
-    try:
-        return nonnegative_float(value)
-    except argparse.ArgumentTypeError as err:
-        raise argparse.ArgumentTypeError(f"{err} (or 'auto')") from err
 
 
 def _share(value: str) -> float:
@@ -219,13 +201,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="Gaussian components per mixture, or 'auto' (default): per CF, "
                              'components (1-8), covariance type and regularisation chosen by '
                              '--selection')
-    parser.add_argument('--selection', choices=('cv', 'bic', 'holdout'), default=None,
+    parser.add_argument('--selection', choices=('cv', 'bic'), default=None,
                         help="how 'auto' chooses: 'cv' (default) by cross-validation across "
                              'the demonstrations (leave one bag out; with one bag, one visit of '
                              'a CF or time blocks), components, covariance type and '
                              "regularisation; 'bic': components by BIC on the training "
-                             "samples (the default with --structure per_signal); 'holdout': "
-                             'by the log-likelihood of a random quarter')
+                             'samples (the default with --structure per_signal)')
     parser.add_argument('--cv-score', choices=('csr', 'loglik'), default=None,
                         help="what the cross-validation maximises per CF: held-out CSR "
                              "(default) or held-out log-likelihood")
@@ -264,11 +245,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'many bags (0: none): a contact is held anywhere along its manifold '
                              '(a face slides on a plane), a demonstration shows only the part '
                              f'its program visits (default {DEFAULT_CONTACT_POSE_SPREAD:g})')
-    parser.add_argument('--reg-covar', type=_reg_covar, default=None, metavar='V|auto',
+    parser.add_argument('--reg-covar', type=nonnegative_float, default=None, metavar='V',
                         help='variance added to every covariance diagonal, in standardised '
-                             "units (default 1e-6); 'auto' (with --selection cv): chosen per "
-                             'CF among 1e-6, 1e-3, 1e-2, 0.1, which predicted the next run '
-                             'worse than the default on development runs')
+                             'units (default 1e-6)')
     parser.add_argument('--rejection-quantile', type=_rejection_quantile,
                         default=DEFAULT_REJECTION_QUANTILE, metavar='Q|none',
                         help='per-CF log-likelihood quantile stored for --reject-unknown in '
@@ -314,30 +293,6 @@ def resolve_labels(values: Sequence[str] | None, n_bags: int) -> dict:
     return {'segmentation': files}
 
 
-def estimate_sample_rate_hz(stamps_ns: np.ndarray, source: np.ndarray) -> float | None:
-    """Median sample rate over all bags from consecutive stamps (None if it cannot tell)."""
-    steps = []
-    for s in np.unique(source):
-        t = np.sort(stamps_ns[source == s])
-        d = np.diff(t)
-        steps.append(d[d > 0])
-    steps = np.concatenate(steps) if steps else np.zeros(0)
-    if steps.size == 0:
-        return None
-    return float(1e9 / np.median(steps))
-
-
-def _dwell_time_s(dataset, sample_rate_hz: float | None) -> float | None:
-    """Mean time a CF lasts in the training data (for the smoothing filter's default)."""
-    if sample_rate_hz is None:
-        return None
-    from cf_recognition.core.smoothing import mean_dwell_time_s
-    return float(mean_dwell_time_s(dataset.labels, sample_rate_hz, source=dataset.source,
-                                   ignore=(OTHER,)))
-
-
-#: the paper's model: three full-covariance components per CF, fixed
-PAPER_PRESET = {'n_components': 3, 'covariance_type': 'full', 'reg_covar': 1e-6}
 #: options that choose or shape the model, refused with --preset paper
 SELECTION_OPTIONS = {'components': '--components', 'selection': '--selection',
                      'cv_score': '--cv-score', 'cv_folds': '--cv-folds',
@@ -347,11 +302,41 @@ SELECTION_OPTIONS = {'components': '--components', 'selection': '--selection',
                      'contact_pose_spread': '--contact-pose-spread'}
 
 
-def model_settings(args: argparse.Namespace) -> dict:
-    """CFClassifier keywords from the command line (the validated default, or the preset).
+def _selection_from_args(args: argparse.Namespace):
+    """The recipe's selection from --components, --selection, --cv-score, --cv-folds,
+    --covariance and --reg-covar."""
+    components = 'auto' if args.components is None else args.components
+    cv_options = args.cv_score or getattr(args, 'cv_folds', None)
+    if components != 'auto':
+        if args.selection or cv_options:
+            raise CFRecognitionError(f'--selection/--cv-score choose among models; with '
+                                     f'--components {components} there is nothing to choose: '
+                                     "use --components auto")
+        return Fixed(components, args.covariance or 'full')
+    # cross-validation chooses joint mixtures; per-signal ones keep BIC by default
+    method = args.selection or (
+        'bic' if getattr(args, 'structure', 'joint') == 'per_signal' else 'cv')
+    if method == 'bic':
+        if cv_options:
+            raise CFRecognitionError('--cv-score/--cv-folds are for --selection cv, not bic')
+        return BIC(covariance_type=args.covariance or 'full')
+    default = CrossValidation()
+    return CrossValidation(
+        criterion=args.cv_score or default.criterion,
+        folds=getattr(args, 'cv_folds', None) or default.folds,
+        covariance_types=(args.covariance,) if args.covariance else default.covariance_types,
+        reg_covars=(args.reg_covar,) if args.reg_covar is not None else default.reg_covars)
+
+
+def recipe_from_args(args: argparse.Namespace) -> Recipe:
+    """The recipe the command line asks for: :data:`DEFAULT` (or :data:`PAPER` with --preset
+    paper) with each given option in place of the recipe's own.
 
     Raises CFRecognitionError when --preset paper is combined with a selection option.
     """
+    common = {'structure': args.structure, 'priors': args.priors, 'seed': args.seed,
+              'rejection_quantile': args.rejection_quantile,
+              'features': Features(pose_frame=args.pose_frame)}
     if getattr(args, 'preset', None) == 'paper':
         given = [flag for name, flag in SELECTION_OPTIONS.items()
                  if getattr(args, name, None) is not None]
@@ -359,138 +344,18 @@ def model_settings(args: argparse.Namespace) -> dict:
             raise CFRecognitionError(
                 f'--preset paper fixes the model (3 full components per CF); it cannot be '
                 f'combined with {", ".join(given)}: drop them, or drop --preset')
-        return {**PAPER_PRESET, 'wrench_bias_std': None, 'load_ramp': 0.0,
-                'contact_pose_spread': 0.0}
-    components = 'auto' if args.components is None else args.components
-    bias = getattr(args, 'wrench_bias_std', None)
-    settings = {'n_components': components,
-                'covariance_type': args.covariance or 'full',
-                'reg_covar': 1e-6 if args.reg_covar in (None, 'auto') else args.reg_covar,
-                'wrench_bias_std': DEFAULT_WRENCH_BIAS_STD if bias is None else (bias or None),
-                'load_ramp': (DEFAULT_LOAD_RAMP if getattr(args, 'load_ramp', None) is None
-                              else args.load_ramp),
-                'contact_pose_spread': (
-                    DEFAULT_CONTACT_POSE_SPREAD
-                    if getattr(args, 'contact_pose_spread', None) is None
-                    else args.contact_pose_spread)}
-    if args.reg_covar == 'auto' and (components != 'auto' or args.selection not in (None, 'cv')
-                                     or getattr(args, 'structure', 'joint') == 'per_signal'):
-        raise CFRecognitionError("--reg-covar auto is chosen by the cross-validation: it needs "
-                                 '--components auto, --selection cv and --structure joint; '
-                                 'give a number instead')
-    if components == 'auto':
-        # cross-validation chooses joint mixtures; per-signal ones keep BIC by default
-        settings['selection'] = args.selection or (
-            'bic' if getattr(args, 'structure', 'joint') == 'per_signal' else 'cv')
-        if settings['selection'] == 'cv':
-            settings['cv_criterion'] = args.cv_score or 'csr'
-            settings['cv_scheme'] = getattr(args, 'cv_folds', None) or DEFAULT_FOLD_SCHEME
-            if args.covariance:
-                settings['covariance_candidates'] = [args.covariance]
-            if args.reg_covar == 'auto':
-                settings['reg_covar_candidates'] = list(FLOOR_CANDIDATES)
-            elif args.reg_covar is not None:
-                settings['reg_covar_candidates'] = [args.reg_covar]
-        elif args.cv_score or getattr(args, 'cv_folds', None):
-            raise CFRecognitionError(f'--cv-score/--cv-folds are for --selection cv, not '
-                                     f'{settings["selection"]}')
-    elif args.selection or args.cv_score or getattr(args, 'cv_folds', None):
-        raise CFRecognitionError(f'--selection/--cv-score choose among models; with '
-                                 f'--components {components} there is nothing to choose: '
-                                 "use --components auto")
-    return settings
-
-
-def train_model(dataset, n_components='auto', structure: str = 'joint',
-                covariance_type: str = 'full', priors: str = 'uniform', reg_covar: float = 1e-6,
-                random_state: int = 0,
-                rejection_quantile: float | None = DEFAULT_REJECTION_QUANTILE,
-                metadata: dict | None = None, pose_frame: str = 'auto',
-                cv_guard_s: float = 0.1,
-                wrench_bias_std: Sequence[float] | None = DEFAULT_WRENCH_BIAS_STD,
-                load_ramp: float = DEFAULT_LOAD_RAMP,
-                free_space_covariance: Sequence[str] | None = None,
-                contact_pose_spread: float = DEFAULT_CONTACT_POSE_SPREAD,
-                **selection):
-    """Fit a CFModel on a Dataset (features from an extractor fitted to its orientations).
-
-    ``pose_frame``: 'fixture' (the dataset's per-sample fixture poses must be there), 'base',
-    or 'auto' (fixture when the dataset has fixture poses).
-
-    The default is the cross-validated per-CF choice (``n_components='auto'``, selection
-    'cv'; the folds follow ``dataset.source``; ``cv_guard_s`` of samples are dropped at the
-    edges of time blocks, converted with the recording's sample rate). ``selection`` holds
-    further CFClassifier keywords (selection, cv_criterion, covariance_candidates, ...).
-    ``wrench_bias_std`` (6,): the run-to-run wrench offset's standard deviation (force N,
-    torque N m) that widens every component (CFClassifier ``bias_std``; None: none).
-    ``load_ramp``: the share of load-ramp copies per contact CF (CFClassifier ``load_ramp``;
-    0: none). ``free_space_covariance``: the covariance types the 'cv' selection tries for
-    free space (CFClassifier ``free_space_covariance_candidates``; None, the default: as
-    every CF; docs/architecture.md, "Free space", says why). ``contact_pose_spread``: c of
-    the contact CFs' pose covariance times 1 + c (CFClassifier ``contact_pose_spread``;
-    0: none).
-    Returns (model, timing) where timing holds ``features_s`` and ``fit_s``. Raises
-    TrainingError (too few samples for the components, a single CF, ...).
-    """
-    from cf_recognition.core.classifier import CFClassifier
-    from cf_recognition.core.model_io import CFModel
-
-    t0 = time.perf_counter()
-    extractor = fitted_extractor(dataset, pose_frame)
-    X = dataset.features(extractor)
-    t1 = time.perf_counter()
-    rate = estimate_sample_rate_hz(dataset.stamps_ns, dataset.source) or 100.0
-    classifier = CFClassifier(n_components=n_components, structure=structure,
-                              covariance_type=covariance_type, priors=priors,
-                              reg_covar=reg_covar, random_state=random_state,
-                              rejection_quantile=rejection_quantile,
-                              cv_guard=int(round(cv_guard_s * rate)),
-                              bias_std=bias_vector(wrench_bias_std, X.shape[1]),
-                              load_ramp=load_ramp,
-                              contact_pose_spread=contact_pose_spread,
-                              free_space_covariance_candidates=(
-                                  None if free_space_covariance is None
-                                  else list(free_space_covariance)),
-                              **selection)
-    try:
-        classifier.fit(X, dataset.labels, groups=dataset.source)
-    except TrainingError as err:
-        hint = ' (--components sets n_components)' if 'n_components' in str(err) else ''
-        raise TrainingError(f'{err}{hint}') from err
-    t2 = time.perf_counter()
-    return (CFModel(classifier=classifier, extractor=extractor, metadata=dict(metadata or {})),
-            {'features_s': t1 - t0, 'fit_s': t2 - t1})
-
-
-def bias_vector(wrench_bias_std, n_features: int) -> list[float] | None:
-    """The classifier's per-feature ``bias_std``: the wrench's six, zero for the pose."""
-    if wrench_bias_std is None or not any(wrench_bias_std):
-        return None
-    if len(wrench_bias_std) != 6:
-        raise TrainingError(f'wrench_bias_std needs 6 values (force N, torque N m), got '
-                            f'{len(wrench_bias_std)}')
-    return [float(v) for v in wrench_bias_std] + [0.0] * (n_features - 6)
-
-
-def fitted_extractor(dataset, pose_frame: str = 'auto'):
-    """The feature extractor for a training set: reference = its mean orientation, in the
-    fixture frame when asked (or, with 'auto', when the dataset carries fixture poses)."""
-    from cf_recognition.core.features import FeatureExtractor
-    from cf_recognition.core.fixture import FixturePose
-
-    fixture = dataset.fixture
-    frame = pose_frame if pose_frame != 'auto' else ('fixture' if fixture else 'base')
-    if frame == 'base':
-        return FeatureExtractor.fitted(dataset.quaternion)
-    if fixture is None:
-        raise DatasetError('--pose-frame fixture: the bags carry no fixture pose (no '
-                           '/sim/fixture_pose topic): give it with --fixture-pose')
-    fp, fq = fixture
-    # one stand throughout: record it (the starting point of registration)
-    single = np.all(fp == fp[0]) and np.all(fq == fq[0])
-    return FeatureExtractor.fitted(
-        dataset.quaternion, 'fixture',
-        FixturePose.from_values(np.concatenate([fp[0], fq[0]])) if single else fixture)
+        return PAPER.replace(**common)
+    recipe = DEFAULT.replace(selection=_selection_from_args(args), **common)
+    if args.reg_covar is not None:
+        recipe = recipe.replace(reg_covar=args.reg_covar)
+    for value, name, make in ((getattr(args, 'wrench_bias_std', None), 'run_offset', RunOffset),
+                              (getattr(args, 'load_ramp', None), 'load_ramp', LoadRamp),
+                              (getattr(args, 'contact_pose_spread', None), 'contact_poses',
+                               ContactPoses)):
+        if value is None:
+            continue
+        recipe = recipe.with_step(make(value)) if value else recipe.without(name)
+    return recipe
 
 
 def calibration_label_kwargs(args: argparse.Namespace) -> dict:
@@ -606,11 +471,12 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
     from cf_recognition.core.model_io import is_model_file, save_model
     from cf_recognition.io.dataset import load_dataset, summarise_report
     from cf_recognition.io.progress import StderrProgress
+    from cf_recognition.training.train import train
 
     as_json = bool(getattr(args, 'json', False))
     stdout = out if out is not None else sys.stdout
     out = sys.stderr if as_json else stdout  # --json: the object alone on stdout
-    model_kwargs = model_settings(args)
+    recipe = recipe_from_args(args)
     model_path = Path(args.out)
     if model_path.is_dir():
         raise CFRecognitionError(f'--out {model_path} is a directory: name a model file')
@@ -654,34 +520,25 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
               f'{time.perf_counter() - t_cal:.2f} s: {summarise_report(calibration.report)}',
               file=out)
 
-    sample_rate_hz = estimate_sample_rate_hz(dataset.stamps_ns, dataset.source)
-    settings = {**model_kwargs, 'preset': getattr(args, 'preset', None),
-                'structure': args.structure, 'priors': args.priors, 'random_state': args.seed,
-                'rejection_quantile': args.rejection_quantile,
-                'pair_tolerance_s': args.pair_tolerance_s, 'pairing': args.pairing,
+    # how the bags were read (how the model was fitted is the recipe, stored beside it)
+    settings = {'pair_tolerance_s': args.pair_tolerance_s, 'pairing': args.pairing,
                 'max_pose_age_s': args.max_pose_age_s,
                 'labels': args.labels or 'label topic (default)',
                 'wrench_topic': args.wrench_topic, 'pose_topic': args.pose_topic,
                 'calibration': ([str(Path(b).resolve()) for b in args.calibration]
                                 if args.calibration else None),
                 'calibration_labels': args.calibration_labels,
-                'pose_frame': args.pose_frame, 'fixture_pose': args.fixture_pose}
+                'fixture_pose': args.fixture_pose}
     metadata = {
         'created_utc': datetime.now(UTC).isoformat(timespec='seconds'),
         'trainer': 'cf-recognition train',
         'sources': [str(Path(b).resolve()) for b in args.bags],
         'settings': settings,
         'dataset': report,
-        'sample_rate_hz': sample_rate_hz,
-        'dwell_time_s': _dwell_time_s(dataset, sample_rate_hz),
     }
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter('always')
-        model, timing = train_model(dataset, structure=args.structure, priors=args.priors,
-                                    random_state=args.seed,
-                                    rejection_quantile=args.rejection_quantile,
-                                    metadata=metadata, pose_frame=args.pose_frame,
-                                    **model_kwargs)
+        model, timing = train(dataset, recipe, metadata)
     warning_texts = [str(w.message) for w in caught]
     warning_texts += getattr(model.classifier, 'support_warnings_', [])
     for text in warning_texts:
@@ -755,7 +612,8 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
                      for r in clf.fit_report_})
         result = {
             'model': str(model_path), 'model_id': model.model_id,
-            'preset': settings['preset'], 'n_samples': len(dataset),
+            'preset': None if recipe.name == 'default' else recipe.name, 'recipe': recipe.name,
+            'n_samples': len(dataset),
             'wrench_bias_std': None if clf.bias_std is None else list(clf.bias_std[:6]),
             'load_ramp': float(clf.load_ramp),
             'load_ramp_measured': ramps,

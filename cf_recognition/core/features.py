@@ -23,14 +23,19 @@ import numpy as np
 from cf_recognition.core.fixture import FixturePose, relative_poses
 from cf_recognition.errors import FeatureError
 
-__all__ = ['FEATURE_NAMES', 'POSE_FRAMES', 'FeatureExtractor', 'quaternion_rotation_vector_deg',
-           'valid_sample_mask']
+__all__ = ['FEATURE_BLOCKS', 'FEATURE_NAMES', 'POSE_FRAMES', 'FeatureExtractor',
+           'quaternion_rotation_vector_deg', 'valid_sample_mask']
 
 #: the frames the pose features can be taken in (see the module docstring)
 POSE_FRAMES = ('base', 'fixture')
 
 FEATURE_NAMES = ('fx_n', 'fy_n', 'fz_n', 'tx_nm', 'ty_nm', 'tz_nm', 'x_m', 'y_m', 'z_m',
                  'rx_deg', 'ry_deg', 'rz_deg')
+#: the column indices of each block of FEATURE_NAMES: what the training steps that treat the
+#: wrench or the pose on their own (load ramps, run offset, contact poses) and free space (the
+#: CF of the weakest mean force) address
+FEATURE_BLOCKS: dict[str, tuple[int, ...]] = {'force': (0, 1, 2), 'wrench': tuple(range(6)),
+                                              'pose': tuple(range(6, 12))}
 _RAD_TO_DEG = 180.0 / math.pi
 
 
@@ -175,6 +180,11 @@ class FeatureExtractor:
     def feature_names(self) -> tuple[str, ...]:
         """The 12 feature names, in column order."""
         return FEATURE_NAMES
+
+    @property
+    def blocks(self) -> dict[str, tuple[int, ...]]:
+        """Block name ('force', 'wrench', 'pose') -> its columns in :attr:`feature_names`."""
+        return FEATURE_BLOCKS
 
     @classmethod
     def fitted(cls, quaternions_xyzw, pose_frame: str = 'base', fixture=None

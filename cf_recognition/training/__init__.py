@@ -1,0 +1,19 @@
+"""How a model is made: the recipe and the training call (docs/architecture.md, "The training
+layer"). Depends on ``cf_recognition.core`` only; ``io``, ``ros`` and ``cli`` use it."""
+from cf_recognition.training.recipe import (
+    BIC,
+    DEFAULT,
+    PAPER,
+    RECIPES,
+    ContactPoses,
+    CrossValidation,
+    Features,
+    Fixed,
+    LoadRamp,
+    Recipe,
+    RunOffset,
+)
+from cf_recognition.training.train import fit_classifier, train
+
+__all__ = ['BIC', 'DEFAULT', 'PAPER', 'RECIPES', 'ContactPoses', 'CrossValidation', 'Features',
+           'Fixed', 'LoadRamp', 'Recipe', 'RunOffset', 'fit_classifier', 'train']

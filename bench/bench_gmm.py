@@ -30,11 +30,11 @@ import warnings
 import numpy as np
 from threadpoolctl import threadpool_info, threadpool_limits
 
-from cf_recognition.core.classifier import CFClassifier
 from cf_recognition.core.features import FeatureExtractor
-from cf_recognition.core.gmm import ConvergenceWarning, GaussianMixture
+from cf_recognition.core.mixture import ConvergenceWarning, GaussianMixture
 from cf_recognition.core.model_io import CFModel
 from cf_recognition.core.pipeline import RecognitionPipeline
+from cf_recognition.training import PAPER, Fixed, fit_classifier
 
 N_CLASSES = 7
 N_FEATURES = 12
@@ -116,7 +116,8 @@ def bench_latency(calls: int, sk_mixture):
     labels = np.repeat([f'cf{i}' for i in range(N_CLASSES)], 3000)
     results = {}
     for structure in ('joint', 'per_signal'):
-        clf = CFClassifier(n_components=N_COMPONENTS, structure=structure).fit(X, labels)
+        clf = fit_classifier(X, labels, recipe=PAPER.replace(
+            structure=structure, selection=Fixed(N_COMPONENTS), rejection_quantile=None))
         x = X[rng.integers(X.shape[0])].copy()
         results[structure] = median_call_us(lambda: clf.log_likelihoods_one(x), calls)
         if structure == 'joint':
@@ -160,8 +161,9 @@ def bench_pipeline(calls: int) -> dict[str, float]:
         labels += [f'cf{k}'] * n
     wrench, position, quaternion = np.vstack(wrench), np.vstack(position), np.vstack(quaternion)
     extractor = FeatureExtractor.fitted(quaternion)
-    clf = CFClassifier(n_components=N_COMPONENTS).fit(
-        extractor.transform(wrench, position, quaternion), np.array(labels))
+    clf = fit_classifier(extractor.transform(wrench, position, quaternion), np.array(labels),
+                         recipe=PAPER.replace(selection=Fixed(N_COMPONENTS),
+                                              rejection_quantile=None))
     model = CFModel(classifier=clf, extractor=extractor)
     i = int(rng.integers(len(labels)))
     w, p, q = wrench[i].copy(), position[i].copy(), quaternion[i].copy()
@@ -204,7 +206,7 @@ def main(argv=None) -> int:
 
     calls = 3000 if args.quick else 20000
     import numpy
-    print(f'# EM-GMM: cf_recognition.core.gmm vs scikit-learn {sk_version} '
+    print(f'# EM-GMM: cf_recognition.core.mixture vs scikit-learn {sk_version} '
           f'(numpy {numpy.__version__})')
     print(f'# {N_CLASSES} classes x N samples x {N_FEATURES}-D x {N_COMPONENTS} components; '
           'times = median over repeats of fitting all 7 classes')

@@ -73,8 +73,8 @@ def synthetic_model(path: Path) -> Path:
     from threadpoolctl import threadpool_limits
 
     from cf_recognition.core import model_io
-    from cf_recognition.core.classifier import CFClassifier
     from cf_recognition.core.features import FeatureExtractor
+    from cf_recognition.training import PAPER, fit_classifier
 
     rng = np.random.default_rng(0)
     n = 1000
@@ -89,8 +89,8 @@ def synthetic_model(path: Path) -> Path:
     w, p, q = np.vstack(w), np.vstack(p), np.vstack(q)
     extractor = FeatureExtractor.fitted(q)
     with threadpool_limits(1):
-        classifier = CFClassifier(n_components=3, random_state=0).fit(
-            extractor.transform(w, p, q), np.array(labels))
+        classifier = fit_classifier(extractor.transform(w, p, q), np.array(labels),
+                                    recipe=PAPER.replace(rejection_quantile=None))
     model_io.save_model(model_io.CFModel(classifier=classifier, extractor=extractor,
                                          metadata={'source': 'bench_recognizer'}), path)
     return path

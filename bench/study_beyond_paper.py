@@ -189,7 +189,7 @@ def alternating_blocks(n: int, block: int) -> np.ndarray:
     return (np.arange(n) // block) % 2 == 0
 
 
-def choose_rejection_quantile(classifier_kwargs: dict, rec: Recording, grid: list[float],
+def choose_rejection_quantile(recipe, rec: Recording, grid: list[float],
                               allowed_unknown: float, block: int):
     """Largest quantile whose held-out unknown fraction stays <= allowed_unknown.
 
@@ -197,14 +197,14 @@ def choose_rejection_quantile(classifier_kwargs: dict, rec: Recording, grid: lis
     the fitting half's own log-likelihoods, unknown fraction on the odd blocks.
     Returns (chosen q or the smallest of the grid, {q: held-out unknown fraction}).
     """
-    from cf_recognition.core.classifier import CFClassifier
+    from cf_recognition.training import fit_classifier
     rows = training_rows(rec)
     fit_half = alternating_blocks(rec.truth.size, block) & rows
     held_out = ~alternating_blocks(rec.truth.size, block) & rows
     held_out_unknown = {}
     for q in grid:
-        clf = CFClassifier(**classifier_kwargs, rejection_quantile=q)
-        clf.fit(rec.features[fit_half], rec.truth[fit_half])
+        clf = fit_classifier(rec.features[fit_half], rec.truth[fit_half],
+                             recipe=recipe.replace(rejection_quantile=q))
         ll = clf.log_likelihoods(rec.features[held_out])
         held_out_unknown[q] = float(np.mean(clf.is_unknown(ll)))
     ok = [q for q in grid if held_out_unknown[q] <= allowed_unknown]
@@ -331,7 +331,7 @@ def score_settled(predicted: np.ndarray, truth: np.ndarray, stamps_ns: np.ndarra
 
 
 def main(argv: list[str] | None = None) -> int:
-    from cf_recognition.core.classifier import CFClassifier
+    from cf_recognition.training import BIC, PAPER, Fixed, fit_classifier
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--out', type=Path, default=None,
                         help='directory for the bags (default: a new temporary directory)')
@@ -340,9 +340,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--components', type=int, default=3,
                         help='components per CF of the plain model (default 3, the paper)')
     parser.add_argument('--reg-covar', type=float,
-                        default=CFClassifier().reg_covar,
+                        default=PAPER.reg_covar,
                         help='variance floor of every mixture, standardised units (default: '
-                             "CFClassifier's default)")
+                             "the paper recipe's)")
     parser.add_argument('--train-seeds', type=int, nargs='+', default=[1], metavar='SEED',
                         help='task A seeds of the training runs (default: 1, as the paper: one '
                              'run); the test runs are A seed 2, B seed 3, the OOD run seed 4, '
@@ -370,19 +370,19 @@ def main(argv: list[str] | None = None) -> int:
     ood = recs['OOD seed 4']
     validation = recs['A seed 5']
     rows = training_rows(train)
-    base = dict(reg_covar=args.reg_covar, random_state=0)
+    base = PAPER.replace(reg_covar=args.reg_covar, rejection_quantile=None)
+    fixed = base.replace(selection=Fixed(args.components))
 
     # Dwell time from the training labels only: mean run length of the labelled CFs.
     dwell_time_s = mean_dwell_time_s(train.truth, SAMPLE_RATE_HZ, source=train.source,
                                      ignore=(OTHER,))
     with threadpool_limits(limits=1):
         t0 = time.perf_counter()
-        plain = CFClassifier(n_components=args.components, **base).fit(
-            train.features[rows], train.truth[rows])
+        plain = fit_classifier(train.features[rows], train.truth[rows], recipe=fixed)
         plain_s = time.perf_counter() - t0
         t0 = time.perf_counter()
-        auto = CFClassifier(n_components='auto', selection='bic', **base).fit(
-            train.features[rows], train.truth[rows])
+        auto = fit_classifier(train.features[rows], train.truth[rows],
+                              recipe=base.replace(selection=BIC()))
         auto_s = time.perf_counter() - t0
 
     hmm = StickyHMM(len(plain.labels_), dwell_time_s=dwell_time_s, sample_rate_hz=SAMPLE_RATE_HZ)
@@ -428,7 +428,7 @@ def main(argv: list[str] | None = None) -> int:
     grid = [0.0002, 0.0005, 0.001, 0.002, 0.005, 0.01, 0.02]
     allowed = TARGET_UNKNOWN_NORMAL / 2
     block = 50
-    q, held_out = choose_rejection_quantile(dict(n_components=args.components, **base), train,
+    q, held_out = choose_rejection_quantile(fixed, train,
                                             grid, allowed, block)
     print(f'Unknown rejection: quantile q chosen on the training run only: fit on alternating '
           f'{block * 10} ms blocks, the largest q of the grid whose unknown fraction on the '
@@ -437,8 +437,8 @@ def main(argv: list[str] | None = None) -> int:
         f'{k:g}: {100 * v:.2f}' for k, v in held_out.items()) + f'  -> q = {q:g}'
         + ('' if held_out[q] <= allowed else ' (none met it: the smallest q of the grid)'))
     with threadpool_limits(limits=1):
-        rejecting = CFClassifier(n_components=args.components, rejection_quantile=q,
-                                 **base).fit(train.features[rows], train.truth[rows])
+        rejecting = fit_classifier(train.features[rows], train.truth[rows],
+                                   recipe=fixed.replace(rejection_quantile=q))
     cal_q, cal_held_out = choose_calibration_quantile(rejecting, validation, grid, allowed,
                                                       block)
     calibrated = copy.deepcopy(rejecting)
@@ -494,8 +494,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f'  {"q":>8} {header}  {header}')
     for qq in grid:
         with threadpool_limits(limits=1):
-            clf = CFClassifier(n_components=args.components, rejection_quantile=qq,
-                               **base).fit(train.features[rows], train.truth[rows])
+            clf = fit_classifier(train.features[rows], train.truth[rows],
+                                 recipe=fixed.replace(rejection_quantile=qq))
         cal = copy.deepcopy(rejecting)
         cal.calibrate_rejection(validation.features[vrows], validation.truth[vrows], qq)
         cells = []

@@ -2,7 +2,7 @@
 """Do 'tied' or 'spherical' mixtures generalise better than 'full' and 'diag'? Held-out CSR.
 
 On simulated runs (PyBullet, ``cf_sim_bridge``) this trains the paper's classifier (one joint
-12-D mixture per CF, ``CFClassifier(structure='joint')``) with each covariance type and
+12-D mixture per CF, the recipe's structure 'joint') with each covariance type and
 1-3 components on training runs of task A, and prints the classification success rate (CSR,
 over samples whose ground truth is a trained CF) of every model on held-out runs of task A and
 task B: a table per run, then the median and the worst run per model, and the fit time.
@@ -63,10 +63,10 @@ def main(argv=None) -> int:
     parser.add_argument('--reuse', action='store_true', help='reuse bags already in --out')
     args = parser.parse_args(argv)
 
-    from cf_recognition.core.classifier import CFClassifier
     from cf_recognition.core.features import FeatureExtractor
-    from cf_recognition.core.gmm import ConvergenceWarning
+    from cf_recognition.core.mixture import ConvergenceWarning
     from cf_recognition.io.dataset import load_dataset
+    from cf_recognition.training import PAPER, Fixed, fit_classifier
 
     out = args.out or Path(tempfile.mkdtemp(prefix='cf_study_cov_'))
     out.mkdir(parents=True, exist_ok=True)
@@ -94,8 +94,8 @@ def main(argv=None) -> int:
             t0 = time.perf_counter()
             with warnings.catch_warnings():
                 warnings.simplefilter('ignore', ConvergenceWarning)
-                clf = CFClassifier(n_components=k, covariance_type=covariance_type,
-                                   random_state=0).fit(X, y)
+                clf = fit_classifier(X, y, recipe=PAPER.replace(
+                    selection=Fixed(k, covariance_type), rejection_quantile=None))
             fit_s = time.perf_counter() - t0
             csr = []
             for run in HELD_OUT:

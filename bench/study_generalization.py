@@ -6,7 +6,7 @@ demos", on that run and two further task A runs), then test on another task A ru
 B run, none of them a training run of any pair. Methods, all on the same features:
 
 * ``default``: what ``cf-recognition train`` does by default (per-CF selection by
-  cross-validation across the demonstrations, held-out CSR, ``core.selection``; every
+  cross-validation across the demonstrations, held-out CSR, ``training.selection``; every
   component widened by the run-to-run wrench offset, ``--wrench-bias-std``; each contact CF
   fitted with load-ramp copies, ``--load-ramp``; each contact CF's pose covariance times 2,
   ``--contact-pose-spread``);

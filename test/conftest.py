@@ -51,3 +51,13 @@ def rclpy_context(ros_domain_id):
         yield context
     finally:
         rclpy.try_shutdown(context=context)
+
+
+@pytest.fixture(scope='session')
+def bag(tmp_path_factory):
+    """One small training bag of three CFs (free space between two contacts) for the tests of
+    ``train``'s options: fs v-f fs f-f fs, a synthetic recording (``test_dataset``)."""
+    from test_dataset import synthetic_samples, write_bag
+    segments = (('fs', 120), ('v-f', 150), ('fs', 120), ('f-f', 150), ('fs', 120))
+    return write_bag(tmp_path_factory.mktemp('training_bags') / 'train',
+                     synthetic_samples(segments, seed=47))

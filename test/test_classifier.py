@@ -1,4 +1,5 @@
-"""CFClassifier: Bayes over per-CF mixtures, both structures, fast path, errors, auto, rejection."""
+"""CFClassifier fitted by a recipe: Bayes over per-CF mixtures, both structures, fast path, errors,
+BIC, rejection."""
 from __future__ import annotations
 
 import warnings
@@ -10,8 +11,12 @@ from scipy.special import logsumexp
 from scipy.stats import multivariate_normal
 
 from cf_recognition.core.classifier import UNKNOWN, CFClassifier
-from cf_recognition.core.gmm import GaussianMixture
-from cf_recognition.errors import FeatureError, TrainingError
+from cf_recognition.core.mixture import GaussianMixture
+from cf_recognition.errors import FeatureError, NotFittedError, TrainingError
+from cf_recognition.training import BIC, EM, PAPER, Fixed, RecipeEstimator, fit_classifier
+
+#: the paper's model without rejection: 3 full-covariance components per CF, nothing added
+PLAIN = PAPER.replace(rejection_quantile=None)
 
 UNITS = np.array([10.0, 10.0, 10.0, 1.0, 1.0, 1.0, 0.01, 0.01, 0.01, 5.0, 5.0, 5.0])
 OFFSET = np.array([0.0, 0.0, -20.0, 0.0, 0.0, 0.0, 0.7, 0.4, 0.1, 0.0, 0.0, 0.0])
@@ -50,8 +55,8 @@ def test_beats_single_gaussian_bayes_on_non_gaussian_classes(seed):
     X_test, y_test = non_gaussian_classes(600, seed + 50)
     baseline = single_gaussian_bayes_accuracy(X, y, X_test, y_test)
     for structure in ('joint', 'per_signal'):
-        clf = CFClassifier(n_components=3, structure=structure, n_init=3,
-                           random_state=seed).fit(X, y)
+        clf = fit_classifier(X, y, recipe=PLAIN.replace(structure=structure, em=EM(n_init=3),
+                                                        seed=seed))
         accuracy = float(np.mean(clf.predict(X_test) == y_test))
         assert accuracy > 0.9, (structure, accuracy)
         assert accuracy > baseline + 0.1, (structure, accuracy, baseline)
@@ -59,7 +64,8 @@ def test_beats_single_gaussian_bayes_on_non_gaussian_classes(seed):
 
 def test_labels_outputs_and_posterior():
     X, y = non_gaussian_classes(200, 3)
-    clf = CFClassifier(priors='empirical').fit(X[:500], y[:500])  # 200 v-f, 200 fs, 100 f-f
+    # 200 v-f, 200 fs, 100 f-f
+    clf = fit_classifier(X[:500], y[:500], recipe=PLAIN.replace(priors='empirical'))
     assert clf.labels_ == ('f-f', 'fs', 'v-f')
     assert_allclose(np.exp(clf.log_priors_), [0.2, 0.4, 0.4])
     ll = clf.log_likelihoods(X)
@@ -71,7 +77,7 @@ def test_labels_outputs_and_posterior():
     predicted = clf.predict(X)
     assert predicted.dtype.kind == 'U' and set(predicted.tolist()) <= set(clf.labels_)
     assert np.array_equal(predicted, np.asarray(clf.labels_)[post.argmax(axis=1)])
-    uniform = CFClassifier().fit(X[:500], y[:500])
+    uniform = fit_classifier(X[:500], y[:500], recipe=PLAIN)
     assert_allclose(uniform.log_priors_, np.log(1.0 / 3.0))
 
 
@@ -79,7 +85,8 @@ def test_labels_outputs_and_posterior():
                          [('joint', 'full'), ('joint', 'diag'), ('per_signal', 'full')])
 def test_log_likelihood_is_the_mixture_density_in_raw_units(structure, covariance_type):
     X, y = non_gaussian_classes(300, 4)
-    clf = CFClassifier(structure=structure, covariance_type=covariance_type).fit(X, y)
+    clf = fit_classifier(X, y, recipe=PLAIN.replace(structure=structure,
+                                                    selection=Fixed(3, covariance_type)))
     Z = (X[:50] - clf.feature_mean_) / clf.feature_scale_
     log_jacobian = np.sum(np.log(clf.feature_scale_))
     for i, mixture in enumerate(clf.mixtures_):
@@ -95,7 +102,7 @@ def test_log_likelihood_is_the_mixture_density_in_raw_units(structure, covarianc
 
 def test_fit_report():
     X, y = non_gaussian_classes(300, 5)
-    clf = CFClassifier(structure='joint').fit(X, y)
+    clf = fit_classifier(X, y, recipe=PLAIN)
     assert [r['label'] for r in clf.fit_report_] == list(clf.labels_)
     for row, label in zip(clf.fit_report_, clf.labels_):
         assert row['n_samples'] == 300 and row['n_components'] == 3
@@ -110,29 +117,29 @@ def test_too_few_samples_names_the_cf():
     keep = np.ones(len(y), dtype=bool)
     keep[np.flatnonzero(y == 'v-f')[2:]] = False
     with pytest.raises(TrainingError) as info:
-        CFClassifier(n_components=3).fit(X[keep], y[keep])
+        fit_classifier(X[keep], y[keep], recipe=PLAIN)
     assert str(info.value) == ("CF 'v-f' has 2 samples, fewer than n_components=3: "
                                'record more or lower n_components')
     keep[np.flatnonzero(y == 'v-f')[1:]] = False
     with pytest.raises(TrainingError, match="CF 'v-f' has 1 sample, fewer than the 2"):
-        CFClassifier(n_components=1).fit(X[keep], y[keep])
+        fit_classifier(X[keep], y[keep], recipe=PLAIN.replace(selection=Fixed(1)))
 
 
 def test_input_errors():
     X, y = non_gaussian_classes(50, 7)
     with pytest.raises(TrainingError, match="only one CF \\('fs'\\)"):
-        CFClassifier().fit(X[y == 'fs'], y[y == 'fs'])
+        fit_classifier(X[y == 'fs'], y[y == 'fs'], recipe=PLAIN)
     bad = X.copy()
     bad[3, 4] = np.nan
     with pytest.raises(TrainingError, match='NaN/inf in 1 rows'):
-        CFClassifier().fit(bad, y)
+        fit_classifier(bad, y, recipe=PLAIN)
     with pytest.raises(TrainingError, match='labels must have shape'):
-        CFClassifier().fit(X, y[:-1])
+        fit_classifier(X, y[:-1], recipe=PLAIN)
     with pytest.raises(TrainingError, match='structure'):
-        CFClassifier(structure='tree').fit(X, y)
-    with pytest.raises(TrainingError, match='not fitted'):
-        CFClassifier().predict(X)
-    clf = CFClassifier().fit(X, y)
+        PLAIN.replace(structure='tree')
+    with pytest.raises(NotFittedError, match='not fitted'):
+        RecipeEstimator(PLAIN).predict(X)
+    clf = fit_classifier(X, y, recipe=PLAIN)
     with pytest.raises(FeatureError, match=r'shape \(n, 12\)'):
         clf.predict(X[:, :11])
     with pytest.raises(FeatureError, match='NaN'):
@@ -145,7 +152,7 @@ def test_input_errors():
 def test_signal_constant_over_all_data_is_harmless(structure):
     X, y = non_gaussian_classes(200, 8)
     X[:, 5] = 0.0           # a signal constant over all the data: no information, no harm
-    clf = CFClassifier(structure=structure, n_init=3).fit(X, y)
+    clf = fit_classifier(X, y, recipe=PLAIN.replace(structure=structure, em=EM(n_init=3)))
     assert np.all(np.isfinite(clf.log_likelihoods(X)))
     assert np.mean(clf.predict(X) == y) > 0.85
 
@@ -155,7 +162,7 @@ def test_zero_variance_in_one_cf_is_an_error_naming_cf_and_signal(structure):
     X, y = non_gaussian_classes(200, 12)
     X[y == 'f-f', 8] = 0.1  # a stuck z in one CF: its density would be a spike
     with pytest.raises(TrainingError, match="CF 'f-f' has zero variance in signal 'z_m'"):
-        CFClassifier(structure=structure).fit(X, y)
+        fit_classifier(X, y, recipe=PLAIN.replace(structure=structure))
 
 
 def _true_mixture_samples(k, n, seed, d=4):
@@ -176,27 +183,23 @@ def test_auto_bic_recovers_true_component_counts(seed):
     counts = {'a': 1, 'b': 2, 'c': 4}
     X = np.vstack([_true_mixture_samples(k, 1200, seed * 10 + k) for k in counts.values()])
     y = np.repeat(list(counts), 1200)
-    # independent samples: the usual 10 per parameter (the default's 20 is for time series)
-    clf = CFClassifier(n_components='auto', n_components_range=(1, 6), selection='bic',
-                       random_state=seed, n_init=2, samples_per_parameter=10).fit(X, y)
+    clf = fit_classifier(X, y, recipe=PLAIN.replace(selection=BIC(max_components=6), seed=seed,
+                                                    em=EM(n_init=2)))
     assert clf.n_components_ == counts
     assert [r['n_components'] for r in clf.fit_report_] == [1, 2, 4]
     assert [m.n_components for m in clf.mixtures_] == [1, 2, 4]
     for row, k_true in zip(clf.fit_report_, counts.values()):
         ks, bics = zip(*row['selection']['scores'])
-        assert row['selection']['criterion'] == 'bic' and ks == tuple(range(1, 7))
+        # 1200 samples support 4 full components of 4 signals (SAMPLES_PER_PARAMETER)
+        assert row['selection']['criterion'] == 'bic' and ks == tuple(range(1, 5))
         assert ks[int(np.argmin(bics))] == k_true
 
 
-def test_auto_holdout_and_per_signal():
+def test_bic_per_signal():
     X = np.vstack([_true_mixture_samples(k, 1500, 40 + k) for k in (1, 3)])
     y = np.repeat(['one', 'three'], 1500)
-    clf = CFClassifier(n_components='auto', n_components_range=(1, 5), selection='holdout',
-                       random_state=0, n_init=2).fit(X, y)
-    assert clf.n_components_['one'] == 1
-    assert 3 <= clf.n_components_['three'] <= 4  # held-out LL may keep one spare component
-    per_signal = CFClassifier(n_components='auto', structure='per_signal', selection='bic',
-                              n_components_range=(1, 4)).fit(X, y)
+    per_signal = fit_classifier(X, y, recipe=PLAIN.replace(structure='per_signal',
+                                                           selection=BIC(max_components=4)))
     assert per_signal.n_components_['one'] == [1, 1, 1, 1]
     assert max(per_signal.n_components_['three']) >= 2  # some signal shows the modes
     assert np.mean(per_signal.predict(X) == y) > 0.95
@@ -205,7 +208,7 @@ def test_auto_holdout_and_per_signal():
 def test_rejection_flags_far_samples_and_few_normal_ones():
     X, y = non_gaussian_classes(1500, 9)
     X_test, y_test = non_gaussian_classes(1500, 10)
-    clf = CFClassifier(structure='per_signal', rejection_quantile=0.001).fit(X, y)
+    clf = fit_classifier(X, y, recipe=PAPER.replace(structure='per_signal'))
     assert clf.rejection_thresholds_.shape == (3,)
     normal = clf.is_unknown(clf.log_likelihoods(X_test))
     assert normal.mean() < 0.01
@@ -215,26 +218,26 @@ def test_rejection_flags_far_samples_and_few_normal_ones():
     assert np.mean(predicted[100:] == UNKNOWN) > 0.99
     assert np.mean(predicted[:100] == y_test[:100]) > 0.95
     assert UNKNOWN not in clf.predict(far[:100]).tolist()  # only when asked
-    with pytest.raises(TrainingError, match='rejection_quantile'):
-        CFClassifier().fit(X, y).is_unknown(clf.log_likelihoods(far[:3]))
+    with pytest.raises(TrainingError, match='no rejection thresholds'):
+        fit_classifier(X, y, recipe=PLAIN).is_unknown(clf.log_likelihoods(far[:3]))
 
 
 def test_deterministic_for_a_seed():
     X, y = non_gaussian_classes(300, 11)
     with warnings.catch_warnings():
         warnings.simplefilter('error')
-        a = CFClassifier(random_state=3).fit(X, y).log_likelihoods(X)
-        b = CFClassifier(random_state=3).fit(X, y).log_likelihoods(X)
+        a = fit_classifier(X, y, recipe=PLAIN.replace(seed=3)).log_likelihoods(X)
+        b = fit_classifier(X, y, recipe=PLAIN.replace(seed=3)).log_likelihoods(X)
     assert np.array_equal(a, b)
 
 
-def test_from_fitted_rebuilds_the_same_scores():
+def test_the_fitted_parts_rebuild_the_same_scores():
     X, y = non_gaussian_classes(300, 12)
-    clf = CFClassifier(covariance_type='diag').fit(X, y)
+    clf = fit_classifier(X, y, recipe=PLAIN.replace(selection=Fixed(3, 'diag')))
     mixtures = [GaussianMixture.from_parameters(m.weights_, m.means_, m.covariances_, 'diag')
                 for m in clf.mixtures_]
-    again = CFClassifier.from_fitted(clf.get_params(), clf.labels_, clf.feature_mean_,
-                                     clf.feature_scale_, clf.log_priors_, mixtures)
+    again = CFClassifier(clf.labels_, clf.feature_mean_, clf.feature_scale_, clf.log_priors_,
+                         mixtures, free_space_label=clf.free_space_label_)
     assert np.array_equal(again.log_likelihoods(X), clf.log_likelihoods(X))
 
 
@@ -246,7 +249,8 @@ def test_a_sample_absurdly_far_from_every_cf_is_unknown_not_an_arbitrary_cf():
     X = np.vstack([rng.normal(0.0, 1.0, (200, 12)), rng.normal(3.0, 1.0, (200, 12))])
     y = np.array(['a'] * 200 + ['b'] * 200)
     for structure in ('joint', 'per_signal'):
-        clf = CFClassifier(n_components=2, structure=structure).fit(X, y)
+        clf = fit_classifier(X, y, recipe=PLAIN.replace(structure=structure,
+                                                        selection=Fixed(2)))
         Z = X[:3].copy()
         Z[0, 6] = 1e200
         with np.errstate(over='ignore', invalid='ignore'):
@@ -262,38 +266,27 @@ def test_a_sample_absurdly_far_from_every_cf_is_unknown_not_an_arbitrary_cf():
 def test_is_a_scikit_learn_estimator_clone_and_grid_search():
     base = pytest.importorskip('sklearn.base')
     model_selection = pytest.importorskip('sklearn.model_selection')
-    clf = CFClassifier(n_components=2, covariance_type='tied', random_state=3)
-    params = clf.get_params()
-    assert params['covariance_type'] == 'tied' and params['n_components'] == 2
-    assert set(params) == {'n_components', 'structure', 'covariance_type', 'priors',
-                           'reg_covar', 'tol', 'max_iter', 'n_init', 'init_params',
-                           'random_state', 'param_tol', 'n_components_range', 'selection',
-                           'holdout_fraction', 'rejection_quantile', 'cv_criterion', 'cv_blocks',
-                           'bias_std', 'cv_scheme', 'load_ramp',
-                           'free_space_covariance_candidates', 'contact_pose_spread',
-                           'cv_guard', 'covariance_candidates', 'reg_covar_candidates',
-                           'prior_strength_candidates', 'samples_per_parameter'}
-    twin = base.clone(clf)
-    assert twin.get_params() == params and not hasattr(twin, 'labels_')
-    assert base.is_classifier(clf)
+    estimator = RecipeEstimator(PLAIN.replace(selection=Fixed(2, 'tied'), seed=3))
+    twin = base.clone(estimator)
+    assert twin.get_params() == estimator.get_params() and not hasattr(twin, 'labels_')
+    assert base.is_classifier(estimator)
     X, y = non_gaussian_classes(150, 4)
     X = X[:, :2]  # the two multimodal signals only: at 100 samples per fold 12-D is noisy
+    grid = {(k, cov): PLAIN.replace(selection=Fixed(k, cov))
+            for k in (1, 3) for cov in ('full', 'spherical')}
     search = model_selection.GridSearchCV(
-        CFClassifier(random_state=0),
-        {'n_components': [1, 3], 'covariance_type': ['full', 'spherical']}, cv=3).fit(X, y)
+        RecipeEstimator(), {'recipe': list(grid.values())}, cv=3).fit(X, y)
     # the classes are multimodal: one Gaussian per CF is the worse choice
-    scores = dict(zip([(p['n_components'], p['covariance_type'])
-                       for p in search.cv_results_['params']],
-                      search.cv_results_['mean_test_score']))
+    scores = dict(zip(grid, search.cv_results_['mean_test_score']))
     assert scores[(3, 'full')] > scores[(1, 'full')] + 0.1
-    assert search.best_params_['n_components'] == 3
+    assert search.best_params_['recipe'].selection.n_components == 3
     assert search.best_estimator_.score(X, y) > 0.9
 
 
 @pytest.mark.parametrize('covariance_type', ['tied', 'spherical'])
 def test_tied_and_spherical_fast_path_equals_the_mixtures(covariance_type):
     X, y = non_gaussian_classes(200, 5)
-    clf = CFClassifier(n_components=3, covariance_type=covariance_type, random_state=0).fit(X, y)
+    clf = fit_classifier(X, y, recipe=PLAIN.replace(selection=Fixed(3, covariance_type)))
     Z = (X[:30] - clf.feature_mean_) / clf.feature_scale_
     expected = np.column_stack([m.score_samples(Z) for m in clf.mixtures_])
     expected -= np.sum(np.log(clf.feature_scale_))

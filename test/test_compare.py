@@ -11,6 +11,7 @@ import pytest
 from cf_recognition import cli
 from cf_recognition.cli.compare import method_factories
 from cf_recognition.io.bagio import BagWriter
+from cf_recognition.training import Fixed
 
 #: the paper's Table 1 (CSR) and Table 2 (training time, s), copied from the paper's text;
 #: the rivals the paper does not have are reported without figures
@@ -138,22 +139,23 @@ def test_test_cfs_unknown_to_training_are_left_out_of_csr_and_named(bags, capsys
 
 def test_reg_covar_is_the_same_variance_floor_for_every_density_method():
     factories = method_factories(n_components=2, reg_covar=0.25)
-    for method in ('EM-GMM', 'CFC', 'CFC (product)', 'Gaussian Bayes'):
+    for method in ('CFC', 'CFC (product)', 'Gaussian Bayes'):
         assert factories[method]().reg_covar == 0.25, method
-    assert factories['EM-GMM']().n_components == 2
+    em = factories['EM-GMM']().recipe
+    assert em.reg_covar == 0.25 and em.selection == Fixed(2)
     defaults = method_factories()
-    assert defaults['Gaussian Bayes']().reg_covar == defaults['EM-GMM']().reg_covar
+    assert defaults['Gaussian Bayes']().reg_covar == defaults['EM-GMM']().recipe.reg_covar
 
 
-def test_em_gmm_is_trains_default():
-    from cf_recognition.cli.trainer import (
-        DEFAULT_LOAD_RAMP,
-        DEFAULT_WRENCH_BIAS_STD,
-    )
-    em = method_factories()['EM-GMM']()
-    assert em.n_components == 'auto' and em.selection == 'cv'
-    assert em.load_ramp == DEFAULT_LOAD_RAMP
-    assert em.free_space_covariance_candidates is None
-    assert em.bias_std[:6] == list(DEFAULT_WRENCH_BIAS_STD)
-    paper = method_factories()['EM-GMM (paper)']()
-    assert paper.load_ramp == 0.0 and paper.bias_std is None and paper.n_components == 3
+def test_the_em_gmm_row_is_what_train_and_evaluate_give(bags, capsys, tmp_path):
+    pytest.importorskip('sklearn')
+    assert cli.main(_compare(bags, '--json')) == 0
+    row = json.loads(capsys.readouterr().out)['EM-GMM']
+    model = tmp_path / 'm.npz'
+    assert cli.main(['train', str(bags['train']), '--out', str(model)]) == 0
+    capsys.readouterr()
+    for bag, key in ((bags['test'], 'csr'), (bags['test_b'], 'csr_b')):
+        assert cli.main(['evaluate', str(model), str(bag), '--json']) == 0
+        assert json.loads(capsys.readouterr().out)['csr'] == row[key]
+    paper = method_factories()['EM-GMM (paper)']().recipe
+    assert paper.selection == Fixed(3) and not paper.augment and not paper.widen

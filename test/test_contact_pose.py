@@ -1,4 +1,4 @@
-"""Contact poses widened along their manifold (``CFClassifier(contact_pose_spread=...)`` /
+"""Contact poses widened along their manifold (the recipe's ``ContactPoses`` step /
 ``train --contact-pose-spread``): every contact CF's pose block is multiplied by 1 + c, so
 a contact held further along its plane than the demonstration went is still that contact,
 free space is left as it is, and ``GaussianMixture.with_block_inflated`` does the arithmetic."""
@@ -8,13 +8,21 @@ import json
 
 import numpy as np
 import pytest
-from test_wrench_bias import _train, bag  # noqa: F401  (bag: the fixture _train uses)
+from test_wrench_bias import _train
 
-from cf_recognition.cli.trainer import DEFAULT_CONTACT_POSE_SPREAD
-from cf_recognition.core.classifier import CFClassifier
 from cf_recognition.core.mixture.gaussian import GaussianMixture
 from cf_recognition.core.model_io import load_model
 from cf_recognition.errors import TrainingError
+from cf_recognition.training import PAPER, ContactPoses, CrossValidation, Fixed, fit_classifier
+from cf_recognition.training.recipe import DEFAULT_CONTACT_POSE_SPREAD
+
+
+def _spread(n_components, spread: float = 0.0, **changes):
+    """The paper's recipe with ``n_components`` ('auto': cross-validated) and a ContactPoses
+    step of ``spread`` (0: none)."""
+    selection = CrossValidation() if n_components == 'auto' else Fixed(n_components)
+    return PAPER.replace(selection=selection, rejection_quantile=None,
+                         widen=(ContactPoses(spread),) if spread else (), **changes)
 
 SEED = 61
 
@@ -41,8 +49,8 @@ def test_a_contact_further_along_its_plane_is_still_that_contact():
     test, truth = _recording(np.random.default_rng(SEED + 1))
     further, _ = _recording(np.random.default_rng(SEED + 2), lo=0.8, hi=0.9)
     further = further[500:]                      # the slide, beyond the demonstrated part
-    plain = CFClassifier(n_components='auto', contact_pose_spread=0.0).fit(X, y)
-    wide = CFClassifier(n_components='auto', contact_pose_spread=1.0).fit(X, y)
+    plain = fit_classifier(X, y, recipe=_spread('auto'))
+    wide = fit_classifier(X, y, recipe=_spread('auto', 1.0))
     assert np.mean(plain.predict(further) == 'slide') < 0.2
     assert np.mean(wide.predict(further) == 'slide') > 0.95
     for clf in (plain, wide):                    # the demonstrated poses as before
@@ -54,8 +62,8 @@ def test_the_contact_pose_block_is_multiplied_and_free_space_is_left(n_recording
     # the same factor on one recording and on two: repeats do not narrow it
     X, y = _recording(np.random.default_rng(SEED))
     groups = np.arange(len(y)) % n_recordings
-    plain = CFClassifier(n_components=2, contact_pose_spread=0.0).fit(X, y, groups)
-    wide = CFClassifier(n_components=2, contact_pose_spread=0.5).fit(X, y, groups)
+    plain = fit_classifier(X, y, groups, _spread(2))
+    wide = fit_classifier(X, y, groups, _spread(2, 0.5))
     fs, slide = wide.labels_.index('fs'), wide.labels_.index('slide')
     assert wide.free_space_label_ == 'fs'
     np.testing.assert_array_equal(wide.mixtures_[fs].covariances_,
@@ -68,8 +76,8 @@ def test_the_contact_pose_block_is_multiplied_and_free_space_is_left(n_recording
 
 def test_per_signal_mixtures_widen_the_pose_signals_only():
     X, y = _recording(np.random.default_rng(SEED))
-    plain = CFClassifier(n_components=1, structure='per_signal').fit(X, y)
-    wide = CFClassifier(n_components=1, structure='per_signal', contact_pose_spread=1.0).fit(X, y)
+    plain = fit_classifier(X, y, recipe=_spread(1, structure='per_signal'))
+    wide = fit_classifier(X, y, recipe=_spread(1, 1.0, structure='per_signal'))
     slide = wide.labels_.index('slide')
     for j in range(12):
         ratio = (wide.mixtures_[slide][j].covariances_ / plain.mixtures_[slide][j].covariances_)
@@ -78,8 +86,8 @@ def test_per_signal_mixtures_widen_the_pose_signals_only():
 
 def test_the_validation_chooses_among_widened_contacts():
     X, y = _recording(np.random.default_rng(SEED))
-    clf = CFClassifier(n_components='auto', contact_pose_spread=1.0).fit(X, y)
-    plain = CFClassifier(n_components='auto', contact_pose_spread=0.0).fit(X, y)
+    clf = fit_classifier(X, y, recipe=_spread('auto', 1.0))
+    plain = fit_classifier(X, y, recipe=_spread('auto'))
     # the held-out folds are the same; their scores differ: the candidates were widened
     assert [f['held_out'] for f in clf.cv_report_['folds']] == \
         [f['held_out'] for f in plain.cv_report_['folds']]
@@ -88,9 +96,8 @@ def test_the_validation_chooses_among_widened_contacts():
 
 @pytest.mark.parametrize('value', [-0.5, float('inf'), float('nan'), 'wide', True])
 def test_a_bad_spread_is_refused(value):
-    X, y = _recording(np.random.default_rng(SEED))
-    with pytest.raises(TrainingError, match='contact_pose_spread must be a finite number'):
-        CFClassifier(n_components=1, contact_pose_spread=value).fit(X, y)
+    with pytest.raises(TrainingError, match='contact_poses spread must be'):
+        ContactPoses(value)
 
 
 @pytest.mark.parametrize('kind', ['full', 'tied', 'diag', 'spherical'])
@@ -119,12 +126,13 @@ def test_with_block_inflated_multiplies_the_block_only(kind):
         mix.with_block_inflated([4], 2.0)
 
 
-def test_train_widens_the_contacts_by_default_and_says_so(tmp_path, capsys, bag):  # noqa: F811
+def test_train_widens_the_contacts_by_default_and_says_so(tmp_path, capsys, bag):
     status, out, err = _train(capsys, bag, tmp_path / 'd.npz')
     assert status == 0, err
     assert json.loads(out)['contact_pose_spread'] == DEFAULT_CONTACT_POSE_SPREAD == 1.0
     assert 'contact CFs (all but fs) widened in pose: covariance times 1 + 1 ' in err
-    assert load_model(tmp_path / 'd.npz').classifier.contact_pose_spread == 1.0
+    assert load_model(tmp_path / 'd.npz').metadata['recipe']['widen'][1] == {
+        'step': 'contact_poses', 'spread': 1.0}
     status, out, err = _train(capsys, bag, tmp_path / 'z.npz', '--contact-pose-spread', '0')
     assert status == 0 and json.loads(out)['contact_pose_spread'] == 0.0
     assert 'contact poses not widened' in err
@@ -136,6 +144,6 @@ def test_train_widens_the_contacts_by_default_and_says_so(tmp_path, capsys, bag)
     (['--contact-pose-spread', '-1'], '>= 0'),
     (['--preset', 'paper', '--contact-pose-spread', '1'],
      'cannot be combined with --contact-pose-spread')])
-def test_bad_contact_pose_options_are_refused(tmp_path, capsys, bag, extra, message):  # noqa: F811
+def test_bad_contact_pose_options_are_refused(tmp_path, capsys, bag, extra, message):
     status, _, err = _train(capsys, bag, tmp_path / 'x.npz', *extra)
     assert status == 2 and message in err and not (tmp_path / 'x.npz').exists()

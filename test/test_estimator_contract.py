@@ -1,5 +1,6 @@
-"""One contract for CFClassifier and every baseline, in the spirit of scikit-learn's estimator
-checks (``sklearn.utils.estimator_checks``): what a caller of any of them may rely on.
+"""One contract for the recipe's classifier (RecipeEstimator) and every baseline, in the
+spirit of scikit-learn's estimator checks (``sklearn.utils.estimator_checks``): what a caller
+of any of them may rely on.
 
 Each check runs over every estimator of ``ESTIMATORS``. The scikit-learn API checks (clone,
 get_params/set_params from the constructor signature) belong in the section marked below.
@@ -10,14 +11,16 @@ import numpy as np
 import pytest
 
 from cf_recognition.core.baselines import CFC, GSFCA, SGB, GaussianBayes
-from cf_recognition.core.classifier import CFClassifier
 from cf_recognition.errors import CFRecognitionError
+from cf_recognition.training import PAPER, Fixed, RecipeEstimator
+
+#: the paper's recipe with two components per CF
+TWO = PAPER.replace(selection=Fixed(2), seed=5, rejection_quantile=None)
 
 #: name -> a zero-argument constructor with a fixed seed where the estimator takes one
 ESTIMATORS = {
-    'CFClassifier': lambda: CFClassifier(n_components=2, random_state=5),
-    'CFClassifier per_signal': lambda: CFClassifier(n_components=2, structure='per_signal',
-                                                    random_state=5),
+    'EM-GMM': lambda: RecipeEstimator(TWO),
+    'EM-GMM per_signal': lambda: RecipeEstimator(TWO.replace(structure='per_signal')),
     'GaussianBayes': GaussianBayes,
     'CFC min': lambda: CFC(t_norm='min'),
     'CFC product': lambda: CFC(t_norm='product'),

@@ -14,12 +14,12 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from cf_recognition.core.classifier import CFClassifier
 from cf_recognition.core.features import FeatureExtractor, quaternion_product
 from cf_recognition.core.fixture import FixturePose, relative_poses
 from cf_recognition.core.model_io import CFModel, load_model, save_model
 from cf_recognition.core.registration import LOCKED, FixtureRegistration
 from cf_recognition.errors import DatasetError, FeatureError
+from cf_recognition.training import PAPER, Fixed, fit_classifier
 
 CORNER = (0.75, 0.45, 0.0)
 
@@ -105,8 +105,8 @@ def _synthetic_model(home: FixturePose):
     w, p, q, labels = _synthetic(400, 1)
     bp, bq = _moved(home, p, q)
     fe = FeatureExtractor.fitted(bq, 'fixture', home)
-    clf = CFClassifier(n_components=2, random_state=0).fit(fe.transform(w, bp, bq, fixture=home),
-                                                           labels)
+    clf = fit_classifier(fe.transform(w, bp, bq, fixture=home), labels,
+                         recipe=PAPER.replace(selection=Fixed(2), rejection_quantile=None))
     return clf, fe
 
 

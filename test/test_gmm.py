@@ -9,7 +9,7 @@ from numpy.testing import assert_allclose
 from scipy.special import logsumexp
 from scipy.stats import multivariate_normal
 
-from cf_recognition.core.gmm import (
+from cf_recognition.core.mixture import (
     ConvergenceWarning,
     GaussianMixture,
     StackedMixtures,

@@ -1,4 +1,4 @@
-"""Load-ramp copies (``CFClassifier(load_ramp=...)`` / ``train --load-ramp``): a contact CF
+"""Load-ramp copies (the recipe's ``LoadRamp`` step / ``train --load-ramp``): a contact CF
 fitted on its samples plus copies at a lower load recognises the same contact while its load
 builds up, free space is left as it is, and the validation holds out real samples only."""
 from __future__ import annotations
@@ -7,12 +7,22 @@ import json
 
 import numpy as np
 import pytest
-from test_wrench_bias import _train, bag  # noqa: F401  (bag: the fixture _train uses)
+from test_wrench_bias import _train
 
-from cf_recognition.cli.trainer import DEFAULT_LOAD_RAMP
-from cf_recognition.core.classifier import CFClassifier
-from cf_recognition.core.model_io import load_model, save_model
+from cf_recognition.core.features import FEATURE_BLOCKS
+from cf_recognition.core.model_io import load_model
 from cf_recognition.errors import TrainingError
+from cf_recognition.training import (
+    PAPER,
+    ContactPoses,
+    CrossValidation,
+    Fixed,
+    LoadRamp,
+    fit_classifier,
+    train,
+)
+from cf_recognition.training.fit import FitContext
+from cf_recognition.training.recipe import DEFAULT_LOAD_RAMP
 
 SEED = 53
 #: the contact's held load (fz, N) and where it holds it
@@ -34,6 +44,13 @@ def _recording(rng, n=400):
     return np.vstack([fs, press]), np.array(['fs'] * n + ['press'] * n)
 
 
+def _ramped(n_components, share: float):
+    """The paper's recipe with ``n_components`` ('auto': cross-validated) and a LoadRamp."""
+    selection = CrossValidation() if n_components == 'auto' else Fixed(n_components)
+    return PAPER.replace(selection=selection, rejection_quantile=None,
+                         augment=(LoadRamp(share),) if share else ())
+
+
 def _onset(rng, n=200):
     """The same contact while its load builds up: its pose, 25-60 % of its load."""
     X = np.zeros((n, 12))
@@ -50,8 +67,8 @@ def test_the_copies_let_a_contact_be_recognised_while_its_load_builds(n_componen
     X, y = _recording(rng)
     onset = _onset(rng)
     fs_test, _ = _recording(np.random.default_rng(SEED + 1))
-    plain = CFClassifier(n_components=n_components, load_ramp=0.0).fit(X, y)
-    ramped = CFClassifier(n_components=n_components, load_ramp=0.1).fit(X, y)
+    plain = fit_classifier(X, y, recipe=_ramped(n_components, 0.0))
+    ramped = fit_classifier(X, y, recipe=_ramped(n_components, 0.1))
     assert np.mean(plain.predict(onset) == 'press') < 0.1
     assert np.mean(ramped.predict(onset) == 'press') > 0.95
     # free space away from the contact pose stays free space
@@ -60,9 +77,9 @@ def test_the_copies_let_a_contact_be_recognised_while_its_load_builds(n_componen
 
 def test_free_space_is_not_ramped_and_the_fit_is_deterministic():
     X, y = _recording(np.random.default_rng(SEED))
-    plain = CFClassifier(n_components=2, load_ramp=0.0).fit(X, y)
-    a = CFClassifier(n_components=2, load_ramp=0.2).fit(X, y)
-    b = CFClassifier(n_components=2, load_ramp=0.2).fit(X, y)
+    plain = fit_classifier(X, y, recipe=_ramped(2, 0.0))
+    a = fit_classifier(X, y, recipe=_ramped(2, 0.2))
+    b = fit_classifier(X, y, recipe=_ramped(2, 0.2))
     fs, press = a.labels_.index('fs'), a.labels_.index('press')
     np.testing.assert_array_equal(a.mixtures_[fs].means_, plain.mixtures_[fs].means_)
     np.testing.assert_array_equal(a.mixtures_[press].means_, b.mixtures_[press].means_)
@@ -75,26 +92,29 @@ def test_free_space_is_not_ramped_and_the_fit_is_deterministic():
 
 def test_the_copies_are_on_the_segments_to_free_space_and_their_share_is_kept():
     X, y = _recording(np.random.default_rng(SEED))
-    clf = CFClassifier(n_components=1, load_ramp=0.25).fit(X, y)
+    clf = fit_classifier(X, y, recipe=_ramped(1, 0.25))
     Z = (X - clf.feature_mean_) / clf.feature_scale_
-    press = clf.labels_.index('press')
+    press, free_index = clf.labels_.index('press'), clf.labels_.index('fs')
+    context = FitContext(clf.feature_scale_, FEATURE_BLOCKS, free_index,
+                         Z[y == 'fs'].mean(axis=0))
+    step = LoadRamp(0.25)
     Zc = Z[y == 'press']
-    out = clf._ramped(Zc, press, 7)
+    out = step.augment(Zc, press, 7, context)
     assert out.shape == (Zc.shape[0] + 100, 12)
     np.testing.assert_array_equal(out[:Zc.shape[0]], Zc)
-    np.testing.assert_array_equal(out, clf._ramped(Zc, press, 7))
+    np.testing.assert_array_equal(out, step.augment(Zc, press, 7, context))
     w0 = Z[y == 'fs', :6].mean(axis=0)
     for row in out[Zc.shape[0]:]:
         original = Zc[np.flatnonzero(np.all(Zc[:, 6:] == row[6:], axis=1))[0]]
         s = (row[:6] - w0) / (original[:6] - w0)
         assert np.ptp(s) < 1e-9 and 0.0 <= s[0] <= 1.0
     free = Z[y == 'fs']
-    assert clf._ramped(free, clf.labels_.index('fs'), 7) is free      # free space: no copies
+    assert step.augment(free, free_index, 7, context) is free      # free space: no copies
 
 
 def test_the_validation_holds_out_real_samples_only():
     X, y = _recording(np.random.default_rng(SEED))
-    folds = [CFClassifier(n_components='auto', load_ramp=share).fit(X, y).cv_report_['folds']
+    folds = [fit_classifier(X, y, recipe=_ramped('auto', share)).cv_report_['folds']
              for share in (0.0, 0.5)]
     assert [f['held_out'] for f in folds[0]] == [f['held_out'] for f in folds[1]]
 
@@ -102,39 +122,43 @@ def test_the_validation_holds_out_real_samples_only():
 @pytest.mark.parametrize('share', [-0.1, 1.5, 'a lot', float('nan')])
 def test_a_bad_share_is_refused(share):
     X, y = _recording(np.random.default_rng(SEED))
-    with pytest.raises(TrainingError, match='load_ramp must be a number in'):
-        CFClassifier(n_components=1, load_ramp=share).fit(X, y)
+    with pytest.raises(TrainingError, match='load_ramp share must be'):
+        fit_classifier(X, y, recipe=_ramped(1, share))
 
 
-@pytest.mark.parametrize('option, value', [('load_ramp', 0.1), ('contact_pose_spread', 1.0)])
-def test_the_copies_and_the_contact_poses_need_the_12_features(option, value):
+@pytest.mark.parametrize('kind, step, block', [('augment', LoadRamp(0.1), 'wrench'),
+                                               ('widen', ContactPoses(1.0), 'pose')])
+def test_the_copies_and_the_contact_poses_need_their_feature_block(kind, step, block):
     rng = np.random.default_rng(SEED)
     X = rng.normal(size=(200, 4))
     X[100:, 0] += 5.0
     y = np.array(['a'] * 100 + ['b'] * 100)
-    with pytest.raises(TrainingError, match=f'{option} needs the 12 features'):
-        CFClassifier(n_components=1, **{option: value}).fit(X, y)
-    CFClassifier(n_components=1, **{option: 0.0}).fit(X, y)
+    recipe = PAPER.replace(selection=Fixed(1), rejection_quantile=None)
+    with pytest.raises(TrainingError, match=f"needs the '{block}' features"):
+        fit_classifier(X, y, recipe=recipe.replace(**{kind: (step,)}))
+    fit_classifier(X, y, recipe=recipe.replace(**{kind: (type(step)(0.0),)}))
 
 
-def test_the_model_file_keeps_the_share(tmp_path):
-    X, y = _recording(np.random.default_rng(SEED))
-    clf = CFClassifier(n_components=1, load_ramp=0.1).fit(X, y)
-    from cf_recognition.core.features import FeatureExtractor
-    from cf_recognition.core.model_io import CFModel
-    model = CFModel(classifier=clf, extractor=FeatureExtractor())
+def test_the_model_file_keeps_the_recipe_with_its_share(tmp_path, bag):
+    from cf_recognition.core.model_io import save_model
+    from cf_recognition.io.dataset import load_dataset
+    data = load_dataset(bag)
+    model, _ = train(data, _ramped(1, 0.1))
     save_model(model, tmp_path / 'm.npz')
-    back = load_model(tmp_path / 'm.npz').classifier
-    assert back.load_ramp == 0.1
-    np.testing.assert_allclose(back.log_likelihoods(X[:5]), clf.log_likelihoods(X[:5]))
+    back = load_model(tmp_path / 'm.npz')
+    assert back.metadata['recipe']['augment'] == [{'step': 'load_ramp', 'share': 0.1}]
+    X = data.features(model.extractor)[:5]
+    np.testing.assert_allclose(back.classifier.log_likelihoods(X),
+                               model.classifier.log_likelihoods(X))
 
 
-def test_train_adds_the_copies_by_default_and_says_so(tmp_path, capsys, bag):  # noqa: F811
+def test_train_adds_the_copies_by_default_and_says_so(tmp_path, capsys, bag):
     status, out, err = _train(capsys, bag, tmp_path / 'd.npz')
     assert status == 0, err
     assert json.loads(out)['load_ramp'] == DEFAULT_LOAD_RAMP
     assert f'{DEFAULT_LOAD_RAMP:g} times their samples as load-ramp copies' in err
-    assert load_model(tmp_path / 'd.npz').classifier.load_ramp == DEFAULT_LOAD_RAMP
+    assert load_model(tmp_path / 'd.npz').metadata['recipe']['augment'] == [
+        {'step': 'load_ramp', 'share': DEFAULT_LOAD_RAMP}]
     status, out, err = _train(capsys, bag, tmp_path / 'z.npz', '--load-ramp', '0')
     assert status == 0 and json.loads(out)['load_ramp'] == 0.0
     assert 'no load-ramp copies' in err
@@ -146,13 +170,13 @@ def test_train_adds_the_copies_by_default_and_says_so(tmp_path, capsys, bag):  #
                                             (['--load-ramp', '-1'], '>= 0'),
                                             (['--preset', 'paper', '--load-ramp', '0.1'],
                                              'cannot be combined with --load-ramp')])
-def test_bad_load_ramp_options_are_refused(tmp_path, capsys, bag, extra, message):  # noqa: F811
+def test_bad_load_ramp_options_are_refused(tmp_path, capsys, bag, extra, message):
     status, _, err = _train(capsys, bag, tmp_path / 'x.npz', *extra)
     assert status == 2 and message in err and not (tmp_path / 'x.npz').exists()
 
 
 def test_the_measured_share_counts_the_ramps_of_contacts_next_to_free_space():
-    from cf_recognition.core.classifier import measured_load_ramp_share
+    from cf_recognition.training.estimates import measured_load_ramp_share
     ramp = np.linspace(0.0, 8.0, 10)           # 10 samples below 90 % of the held 10 N
     force = np.concatenate([np.full(100, 0.5), ramp, np.full(90, 10.0),   # fs, then press
                             np.full(50, 20.0),                            # push (from press)
@@ -172,7 +196,7 @@ def test_the_measured_share_counts_the_ramps_of_contacts_next_to_free_space():
         measured_load_ramp_share(F[:10], labels)
 
 
-def test_train_prints_the_share_its_bags_show(tmp_path, capsys, bag):  # noqa: F811
+def test_train_prints_the_share_its_bags_show(tmp_path, capsys, bag):
     status, out, err = _train(capsys, bag, tmp_path / 'd.npz')
     assert status == 0, err
     measured = json.loads(out)['load_ramp_measured']

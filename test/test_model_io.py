@@ -10,7 +10,6 @@ import zipfile
 import numpy as np
 import pytest
 
-from cf_recognition.core.classifier import CFClassifier
 from cf_recognition.core.features import FEATURE_NAMES, FeatureExtractor
 from cf_recognition.core.model_io import (
     CFModel,
@@ -21,6 +20,7 @@ from cf_recognition.core.model_io import (
     write_arrays,
 )
 from cf_recognition.errors import ModelFileError
+from cf_recognition.training import BIC, PAPER, CrossValidation, Fixed, fit_classifier
 
 
 def _data(seed=0, n=300):
@@ -31,9 +31,11 @@ def _data(seed=0, n=300):
     return X, np.repeat(labels, n)
 
 
-def _model(structure='joint', covariance_type='full', **kwargs):
+def _model(structure='joint', covariance_type='full', selection=None, quantile=None, seed=0):
     X, y = _data()
-    clf = CFClassifier(structure=structure, covariance_type=covariance_type, **kwargs).fit(X, y)
+    recipe = PAPER.replace(structure=structure, rejection_quantile=quantile, seed=seed,
+                           selection=selection or Fixed(3, covariance_type))
+    clf = fit_classifier(X, y, recipe=recipe)
     quats = np.random.default_rng(1).normal(size=(20, 4))
     return CFModel(clf, FeatureExtractor.fitted(quats),
                    {'bags': ['a.mcap'], 'note': 'test', 'n': 3}), X
@@ -42,10 +44,8 @@ def _model(structure='joint', covariance_type='full', **kwargs):
 @pytest.mark.parametrize('structure,covariance_type,extra', [
     ('joint', 'full', {}), ('joint', 'tied', {}), ('joint', 'diag', {}),
     ('joint', 'spherical', {}), ('per_signal', 'full', {}),
-    ('joint', 'full', {'n_components': 'auto', 'n_components_range': (1, 3),
-                       'rejection_quantile': 0.01}),
-    ('per_signal', 'full', {'n_components': 'auto', 'n_components_range': (1, 3),
-                            'selection': 'bic'}),
+    ('joint', 'full', {'selection': CrossValidation(max_components=3), 'quantile': 0.01}),
+    ('per_signal', 'full', {'selection': BIC(max_components=3)}),
 ])
 def test_round_trip_is_bit_identical(tmp_path, structure, covariance_type, extra):
     model, X = _model(structure, covariance_type, **extra)
@@ -64,7 +64,8 @@ def test_round_trip_is_bit_identical(tmp_path, structure, covariance_type, extra
     assert loaded.model_id == model.model_id and len(model.model_id) == 12
     assert b.n_components_ == a.n_components_
     assert b.fit_report_ == a.fit_report_
-    assert b.get_params() == a.get_params()
+    assert b.covariance_types_ == a.covariance_types_ and b.structure == a.structure
+    assert b.free_space_label_ == a.free_space_label_ == 'fs'
     if a.rejection_thresholds_ is None:
         assert b.rejection_thresholds_ is None
     else:
@@ -77,7 +78,7 @@ def test_round_trip_is_bit_identical(tmp_path, structure, covariance_type, extra
 
 def test_model_id_changes_with_content():
     model, _ = _model()
-    other, _ = _model(random_state=5, n_init=2)
+    other, _ = _model(seed=5)
     assert model.model_id != other.model_id
     first = model.model_id
     model.metadata['note'] = 'changed'
@@ -114,8 +115,8 @@ def _with_meta(arrays, **changes):
 
 
 def test_wrong_version(tmp_path, saved):
-    path = _write(tmp_path, _with_meta(saved[1], format_version=2))
-    with pytest.raises(ModelFileError, match='format version 2.*reads version 1: upgrade'):
+    path = _write(tmp_path, _with_meta(saved[1], format_version=3))
+    with pytest.raises(ModelFileError, match='format version 3.*reads versions 1, 2: upgrade'):
         load_model(path)
     path = _write(tmp_path, _with_meta(saved[1], format='something.else'))
     with pytest.raises(ModelFileError, match='not a cf_recognition.model file'):
@@ -257,7 +258,7 @@ def test_unserialisable_metadata_is_refused(tmp_path):
 
 
 def test_rejection_thresholds_round_trip(tmp_path):
-    model, X = _model(structure='per_signal', rejection_quantile=0.001)
+    model, X = _model(structure='per_signal', quantile=0.001)
     path = save_model(model, tmp_path / 'reject.npz')
     with np.load(path, allow_pickle=False) as npz:
         stored = npz['rejection_log_likelihood']
@@ -293,7 +294,7 @@ def test_a_loaded_model_keeps_its_files_id(tmp_path):
     version rebuilt from it (which may write the metadata differently)."""
     rng = np.random.default_rng(0)
     X = rng.normal(size=(60, 12))
-    clf = CFClassifier(n_components=1).fit(X, np.repeat(['a', 'b'], 30))
+    clf = fit_classifier(X, np.repeat(['a', 'b'], 30), recipe=PAPER.replace(selection=Fixed(1)))
     path = save_model(CFModel(clf, FeatureExtractor(), {}), tmp_path / 'm.npz')
     with np.load(path, allow_pickle=False) as arrays:
         stored = str(arrays['content_sha256'])

@@ -118,7 +118,7 @@ def test_fits_run_without_threadpoolctl_and_give_the_same_model():
         '    sys.modules["threadpoolctl"] = None\n'
         'import numpy as np\n'
         'from cf_recognition.core import blas\n'
-        'from cf_recognition.core.gmm import GaussianMixture\n'
+        'from cf_recognition.core.mixture import GaussianMixture\n'
         'X = np.random.default_rng(20).normal(size=(300, 4))\n'
         'g = GaussianMixture(n_components=2, random_state=0).fit(X)\n'
         'print(blas.HAVE_THREADPOOLCTL, repr(g.means_.round(12).tolist()))\n')

@@ -31,7 +31,7 @@ from std_msgs.msg import String  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
 from cf_recognition.core import model_io  # noqa: E402
-from cf_recognition.core.classifier import UNKNOWN, CFClassifier  # noqa: E402
+from cf_recognition.core.classifier import UNKNOWN  # noqa: E402
 from cf_recognition.core.features import FeatureExtractor  # noqa: E402
 from cf_recognition.errors import CFRecognitionError  # noqa: E402
 from cf_recognition.io.cdr import LabelledValuesCdr, string_cdr  # noqa: E402
@@ -44,6 +44,7 @@ from cf_recognition.ros.ros_convert import (  # noqa: E402
     read_wrench_cdr,
     wrench_stamped,
 )
+from cf_recognition.training import PAPER, Fixed, fit_classifier  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 START_NS = 1_700_000_000_000_000_000
@@ -95,8 +96,8 @@ def fit_and_save(path: Path, labels: tuple[str, ...], seed: int,
     train = synthetic_stream(labels, 120, 2 * len(labels), seed)
     extractor = FeatureExtractor.fitted(train.quaternion)
     features = extractor.transform(train.wrench, train.position, train.quaternion)
-    classifier = CFClassifier(n_components=2, random_state=seed,
-                              rejection_quantile=rejection_quantile).fit(features, train.labels)
+    classifier = fit_classifier(features, train.labels, recipe=PAPER.replace(
+        selection=Fixed(2), seed=seed, rejection_quantile=rejection_quantile))
     model_io.save_model(model_io.CFModel(classifier=classifier, extractor=extractor,
                                          metadata={'source': 'test_recognizer_node',
                                                    'seed': seed, 'dwell_time_s': 0.3}), path)

@@ -36,9 +36,9 @@ from test_recognizer_node import (  # noqa: E402
 )
 
 from cf_recognition.core import model_io  # noqa: E402
-from cf_recognition.core.classifier import CFClassifier  # noqa: E402
 from cf_recognition.core.features import FeatureExtractor, quaternion_product  # noqa: E402
 from cf_recognition.core.fixture import FixturePose  # noqa: E402
+from cf_recognition.training import PAPER, Fixed, fit_classifier  # noqa: E402
 
 CORNER = (0.75, 0.45, 0.0)
 HOME = FixturePose.from_offset_yaw(CORNER)
@@ -69,7 +69,8 @@ def fit_fixture_model(path, labels, seed: int, stand: FixturePose):
     extractor = FeatureExtractor.fitted(train.quaternion, 'fixture', stand)
     features = extractor.transform(train.wrench, train.position, train.quaternion,
                                    fixture=stand)
-    classifier = CFClassifier(n_components=2, random_state=seed).fit(features, train.labels)
+    classifier = fit_classifier(features, train.labels, recipe=PAPER.replace(
+        selection=Fixed(2), seed=seed, rejection_quantile=None))
     return model_io.save_model(model_io.CFModel(classifier=classifier, extractor=extractor,
                                                 metadata={'source': 'test_recognizer_stand'}),
                                path)

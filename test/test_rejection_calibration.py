@@ -18,6 +18,7 @@ from cf_recognition.core.classifier import UNKNOWN, CFClassifier
 from cf_recognition.core.features import FeatureExtractor
 from cf_recognition.core.model_io import CFModel, load_model, save_model
 from cf_recognition.errors import TrainingError
+from cf_recognition.training import PAPER, fit_classifier
 
 UNITS = np.array([10.0, 10.0, 10.0, 1.0, 1.0, 1.0, 0.01, 0.01, 0.01, 5.0, 5.0, 5.0])
 CFS = ('fs', 'v-f', 'f-f')
@@ -44,15 +45,16 @@ def run(seed: int, n_per_cf: int = 600, shift_sigma: float = 0.0, shift_seed: in
 @pytest.fixture(scope='module')
 def trained():
     X, y = run(seed=1)
-    return CFClassifier(rejection_quantile=0.001).fit(X, y)
+    return fit_classifier(X, y, recipe=PAPER)
 
 
 def _fresh(trained: CFClassifier) -> CFClassifier:
     """A copy of the fitted classifier (calibration changes it in place)."""
-    return CFClassifier.from_fitted(trained.get_params(), trained.labels_, trained.feature_mean_,
-                                    trained.feature_scale_, trained.log_priors_,
-                                    trained.mixtures_, trained.rejection_thresholds_,
-                                    trained.fit_report_)
+    fresh = CFClassifier(trained.labels_, trained.feature_mean_, trained.feature_scale_,
+                         trained.log_priors_, trained.mixtures_, trained.structure,
+                         trained.rejection_thresholds_, trained.free_space_label_)
+    fresh.rejection_quantile_ = trained.rejection_quantile_
+    return fresh
 
 
 def test_thresholds_are_the_calibration_quantile(trained):
@@ -75,10 +77,9 @@ def test_thresholds_are_the_calibration_quantile(trained):
     assert record['calibrated'] == list(clf.labels_) and record['kept_training'] == []
     assert clf.rejection_calibration_ is record
     json.dumps(record, allow_nan=False)  # JSON-ready for the model file
-    # fitting again starts from training thresholds: the calibration no longer applies
+    # a new fit starts from training thresholds: the calibration no longer applies
     X, y = run(seed=1, n_per_cf=200)
-    clf.fit(X, y)
-    assert clf.rejection_calibration_ is None
+    assert fit_classifier(X, y, recipe=PAPER).rejection_calibration_ is None
 
 
 def test_shifted_normal_run_less_unknown_far_samples_still_unknown(trained):
@@ -116,7 +117,8 @@ def test_absent_cfs_keep_training_thresholds_and_errors(trained):
         with pytest.raises(TrainingError, match=r'quantile must be in \(0, 0.5\)'):
             _fresh(trained).calibrate_rejection(X_cal, y_cal, q)
     X, y = run(seed=1, n_per_cf=200)
-    plain = CFClassifier().fit(X, y)  # no training thresholds to keep for an absent CF
+    # no training thresholds to keep for an absent CF
+    plain = fit_classifier(X, y, recipe=PAPER.replace(rejection_quantile=None))
     with pytest.raises(TrainingError, match=r"CF\(s\) \['f-f'\] have no calibration samples"):
         plain.calibrate_rejection(X_cal[some], y_cal[some], 0.01)
     plain.calibrate_rejection(X_cal, y_cal, 0.01)  # with every CF it works

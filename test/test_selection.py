@@ -11,14 +11,13 @@ from scipy.stats import invwishart, multivariate_normal
 from test_dataset import synthetic_samples, write_bag
 
 from cf_recognition import cli
-from cf_recognition.core.classifier import CFClassifier
 from cf_recognition.core.covariance_prior import (
     inverse_wishart_mode,
     map_covariances,
     prior_parameters,
 )
 from cf_recognition.core.features import FeatureExtractor
-from cf_recognition.core.gmm import GaussianMixture
+from cf_recognition.core.mixture import GaussianMixture
 from cf_recognition.core.model_io import (
     HASH_KEY,
     CFModel,
@@ -28,12 +27,16 @@ from cf_recognition.core.model_io import (
     save_model,
     write_arrays,
 )
-from cf_recognition.core.selection import (
+from cf_recognition.errors import TrainingError
+from cf_recognition.training import PAPER, CrossValidation, Fixed, fit_classifier
+from cf_recognition.training.selection import (
     component_parameters,
     make_folds,
     supported_components,
 )
-from cf_recognition.errors import TrainingError
+
+#: the selection without anything added or widened
+CV = PAPER.replace(selection=CrossValidation(), rejection_quantile=None)
 
 # ------------------------------------------------------------------ the prior's maths
 
@@ -141,7 +144,7 @@ def test_folds_parts_hold_out_the_same_part_of_every_recording_and_both_adds_the
 
 def test_component_support():
     assert component_parameters(12, 'full') == 91 and component_parameters(12, 'diag') == 25
-    ten = {'samples_per_parameter': 10.0}
+    ten = {'samples_per_parameter': 10.0}   # the usual rule of thumb for independent samples
     assert supported_components(1000, 12, 'tied', **ten) == 1      # the shared 78 count once
     assert supported_components(1300, 12, 'tied', **ten) == 4      # 10 x (4 x 13 + 78) = 1300
     assert supported_components(342, 12, 'full', **ten) == 1       # never below one
@@ -172,7 +175,7 @@ def _runs(seed: int, n_runs: int = 2):
 
 def test_cv_selection_report_and_determinism():
     X, y, g = _runs(103)
-    clf = CFClassifier(n_components='auto').fit(X, y, groups=g)
+    clf = fit_classifier(X, y, g, CV)
     cv = clf.cv_report_
     assert cv['criterion'] == 'csr' and 0.9 < cv['cv_csr'] <= 1.0
     # the default scheme 'both': two leave-one-recording-out folds, then three of the parts
@@ -192,15 +195,15 @@ def test_cv_selection_report_and_determinism():
         assert clf.n_components_[cf] == sel['n_components']
         assert clf.covariance_types_[cf] == sel['covariance_type']
     assert all(r['selected'] == cv['selected'][r['label']] for r in clf.fit_report_)
-    again = CFClassifier(n_components='auto').fit(X, y, groups=g)
+    again = fit_classifier(X, y, g, CV)
     assert again.cv_report_['selected'] == cv['selected']
     np.testing.assert_array_equal(again.log_likelihoods(X[:50]), clf.log_likelihoods(X[:50]))
-    by_ll = CFClassifier(n_components='auto', cv_criterion='loglik').fit(X, y, groups=g)
+    by_ll = fit_classifier(X, y, g, CV.replace(selection=CrossValidation(criterion='loglik')))
     assert by_ll.cv_report_['criterion'] == 'loglik'
-    one_out = CFClassifier(n_components='auto', cv_scheme='recordings').fit(X, y, groups=g)
+    one_out = fit_classifier(X, y, g, CV.replace(selection=CrossValidation(folds='recordings')))
     assert [f['fold'] for f in one_out.cv_report_['folds']] == [0, 1]
-    with pytest.raises(TrainingError, match="cv_scheme must be one of"):
-        CFClassifier(n_components='auto', cv_scheme='runs').fit(X, y, groups=g)
+    with pytest.raises(TrainingError, match="folds must be a non-empty list of"):
+        CrossValidation(folds='runs')
 
 
 def test_cv_fallback_and_guards():
@@ -208,24 +211,24 @@ def test_cv_fallback_and_guards():
     keep = np.flatnonzero(y != 'v-f')
     few_vf = np.flatnonzero(y == 'v-f')[:40]
     idx = np.sort(np.concatenate([keep, few_vf]))
-    clf = CFClassifier(n_components='auto').fit(X[idx], y[idx])
+    clf = fit_classifier(X[idx], y[idx], recipe=CV)
     assert clf.cv_report_['scheme']['v-f'] == 'not validated'
     assert clf.cv_report_['selected']['v-f'] == {'n_components': 1, 'covariance_type': 'full',
                                                  'reg_covar': 1e-6, 'prior_strength': 0.0}
     assert clf.cv_report_['cv_per_cf']['v-f'] is None
     assert "CF 'v-f' is visited once with 40 samples" in clf.cv_report_['notes'][0]
     with pytest.raises(TrainingError, match="CF 'v-f' has 5 samples, fewer than the 13"):
-        CFClassifier(n_components='auto').fit(X[np.concatenate([keep, few_vf[:5]])],
-                                              y[np.concatenate([keep, few_vf[:5]])])
-    with pytest.raises(TrainingError, match="selection 'cv' chooses joint mixtures"):
-        CFClassifier(n_components='auto', structure='per_signal').fit(X, y)
-    fixed = CFClassifier(n_components=3).fit(X, y)
+        fit_classifier(X[np.concatenate([keep, few_vf[:5]])],
+                       y[np.concatenate([keep, few_vf[:5]])], recipe=CV)
+    with pytest.raises(TrainingError, match="cross-validation chooses joint mixtures"):
+        CV.replace(structure='per_signal')
+    fixed = fit_classifier(X, y, recipe=CV.replace(selection=Fixed(3)))
     assert 'fewer than 20 samples per parameter' in fixed.support_warnings_[0]
 
 
 def test_model_file_keeps_per_cf_types_and_old_files_load(tmp_path: Path):
     X, y, g = _runs(105)
-    clf = CFClassifier(n_components='auto', covariance_candidates=('diag',)).fit(X, y, g)
+    clf = fit_classifier(X, y, g, CV.replace(selection=CrossValidation(covariance_types=('diag',))))
     q = np.tile([0.0, 0.0, 0.0, 1.0], (4, 1))
     model = CFModel(clf, FeatureExtractor.fitted(q), {})
     path = save_model(model, tmp_path / 'm.npz')
@@ -234,20 +237,20 @@ def test_model_file_keeps_per_cf_types_and_old_files_load(tmp_path: Path):
     assert loaded.classifier.cv_report_['selected'] == clf.cv_report_['selected']
     np.testing.assert_allclose(loaded.classifier.log_likelihoods(X[:20]),
                                clf.log_likelihoods(X[:20]))
-    # a file from before per-CF selection: no covariance_types, no cv, older settings
-    old = CFClassifier(n_components=3).fit(X, y)
+    # a version-1 file from before per-CF selection: one covariance_type, no cv, no free
+    # space, the classifier's constructor arguments of its day
+    old = fit_classifier(X, y, recipe=CV.replace(selection=Fixed(3)))
     arrays = model_to_arrays(CFModel(old, FeatureExtractor.fitted(q), {}))
     meta = json.loads(str(arrays['metadata_json']))
-    del meta['covariance_types']
-    for key in ('cv_criterion', 'cv_blocks', 'cv_guard', 'covariance_candidates',
-                'reg_covar_candidates', 'prior_strength_candidates', 'samples_per_parameter'):
-        del meta['training'][key]
-    meta['training']['selection'] = 'bic'
+    del meta['covariance_types'], meta['free_space']
+    meta.update(format_version=1, covariance_type='full',
+                training={'n_components': 3, 'selection': 'bic', 'random_state': 0})
     arrays['metadata_json'] = np.array(json.dumps(meta), dtype=np.str_)
     arrays[HASH_KEY] = np.array(content_sha256(arrays), dtype=np.str_)
     write_arrays(arrays, tmp_path / 'old.npz')
     back = load_model(tmp_path / 'old.npz')
     assert back.classifier.covariance_types_ == {cf: 'full' for cf in old.labels_}
+    assert back.classifier.free_space_label_ == 'fs'   # the weakest mixture mean force
     np.testing.assert_allclose(back.classifier.log_likelihoods(X[:20]),
                                old.log_likelihoods(X[:20]))
 
@@ -306,7 +309,8 @@ def test_cv_folds_option(tmp_path, capsys, bag):
     status, out, err = _cli(capsys, 'train', bag, bag, '--out', tmp_path / 'r.npz', '--json',
                             '--cv-folds', 'recordings')
     assert status == 0, err
-    assert load_model(tmp_path / 'r.npz').classifier.cv_scheme == 'recordings'
+    assert load_model(tmp_path / 'r.npz').metadata['recipe']['selection']['folds'] == \
+        'recordings'
     assert all(s == 'leave one recording out' for s in json.loads(out)['cv_scheme'].values())
     assert json.loads(out)['cv_csr_by_folds'] is None      # one plan: nothing to split
     status, out, err = _cli(capsys, 'train', bag, bag, '--out', tmp_path / 'b.npz', '--json')

@@ -4,7 +4,7 @@ The test files are read from the installed scikit-learn wheel (a test dependency
 it is copied into this repository). Their source is compiled with three imports rewritten, so
 every test body exercises our classes where it names scikit-learn's:
 
-* ``GaussianMixture`` -> :class:`cf_recognition.core.gmm.GaussianMixture`;
+* ``GaussianMixture`` -> :class:`cf_recognition.core.mixture.GaussianMixture`;
 * ``NotFittedError`` and ``ConvergenceWarning`` -> ours (each subclasses what scikit-learn's
   does: ``ValueError`` and ``AttributeError``; ``UserWarning``), because ``pytest.raises`` and
   ``pytest.warns`` test by class and ours cannot subclass scikit-learn's without depending on
@@ -36,22 +36,22 @@ import pytest
 sklearn = pytest.importorskip('sklearn')
 from sklearn.utils.estimator_checks import parametrize_with_checks  # noqa: E402
 
-from cf_recognition.core.gmm import GaussianMixture  # noqa: E402
+from cf_recognition.core.mixture import GaussianMixture  # noqa: E402
 
 _TESTS_DIR = Path(sklearn.__file__).parent / 'mixture' / 'tests'
 
 # (pattern in the file, replacement): the imports that name what we replace.
 _REWRITES = (
     (r'^from sklearn\.mixture import GaussianMixture$',
-     'from cf_recognition.core.gmm import GaussianMixture'),
+     'from cf_recognition.core.mixture import GaussianMixture'),
     (r'^from sklearn\.mixture import BayesianGaussianMixture, GaussianMixture$',
      'from sklearn.mixture import BayesianGaussianMixture\n'
-     'from cf_recognition.core.gmm import GaussianMixture'),
+     'from cf_recognition.core.mixture import GaussianMixture'),
     (r'^from sklearn\.exceptions import ConvergenceWarning, NotFittedError$',
-     'from cf_recognition.core.gmm import ConvergenceWarning, NotFittedError'),
+     'from cf_recognition.core.mixture import ConvergenceWarning, NotFittedError'),
     # warning filters in marks name the class by its dotted path
     (r'ignore::sklearn\.exceptions\.ConvergenceWarning',
-     'ignore::cf_recognition.core.gmm.ConvergenceWarning'),
+     'ignore::cf_recognition.core.mixture.ConvergenceWarning'),
 )
 
 _PRIVATE_FUNCTIONS = "tests scikit-learn's private functions only, never an estimator"
@@ -87,7 +87,7 @@ def _load(filename: str) -> types.ModuleType:
     source = path.read_text(encoding='utf-8')
     for pattern, replacement in _REWRITES:
         source = re.sub(pattern, replacement, source, flags=re.MULTILINE)
-    if 'cf_recognition.core.gmm import GaussianMixture' not in source:
+    if 'cf_recognition.core.mixture import GaussianMixture' not in source:
         raise RuntimeError(f'{path}: the GaussianMixture import was not found to rewrite: '
                            'this scikit-learn version lays its tests out differently')
     module = types.ModuleType(f'sklearn_tests_{path.stem}')

@@ -215,7 +215,6 @@ def test_plots_rejection_and_auto_components(tmp_path: Path, capsys, bags):
                             '--out', model_path)
     assert status == 0, err
     model = load_model(model_path)
-    assert model.classifier.n_components == 'auto'
     assert model.metadata['recipe']['selection']['method'] == 'cv'
     counts = [r['n_components'] for r in model.classifier.fit_report_]
     assert all(1 <= k <= 8 for k in counts)

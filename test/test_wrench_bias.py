@@ -1,4 +1,5 @@
-"""The run-to-run wrench offset (``bias_std`` / ``train --wrench-bias-std``): every component
+"""The run-to-run wrench offset (the recipe's ``RunOffset`` step / ``train --wrench-bias-std``):
+every component
 widened by it, exactly, in the validation too; what it buys on a run with another offset."""
 from __future__ import annotations
 
@@ -7,14 +8,13 @@ import json
 import numpy as np
 import pytest
 from scipy.stats import multivariate_normal
-from test_dataset import synthetic_samples, write_bag
 
 from cf_recognition import cli
-from cf_recognition.cli.trainer import DEFAULT_WRENCH_BIAS_STD
-from cf_recognition.core.classifier import CFClassifier
-from cf_recognition.core.gmm import GaussianMixture
-from cf_recognition.core.model_io import load_model, save_model
+from cf_recognition.core.mixture import GaussianMixture
+from cf_recognition.core.model_io import load_model
 from cf_recognition.errors import TrainingError
+from cf_recognition.training import PAPER, CrossValidation, Fixed, RunOffset, fit_classifier
+from cf_recognition.training.recipe import DEFAULT_WRENCH_BIAS_STD
 from cf_sim_bridge.fri_error import run_to_run_bias
 
 SEED = 47
@@ -43,6 +43,15 @@ def test_added_variance_is_the_convolution_with_a_gaussian(kind):
             mix.with_added_variance(bad)
 
 
+def _offset(n_components, std=None, covariance_type: str = 'full', **changes):
+    """The paper's recipe with ``n_components`` ('auto': cross-validated) and a RunOffset of
+    ``std`` (6,) (None: none)."""
+    selection = CrossValidation() if n_components == 'auto' else \
+        Fixed(n_components, covariance_type)
+    return PAPER.replace(selection=selection, rejection_quantile=None,
+                         widen=() if std is None else (RunOffset(tuple(std)),), **changes)
+
+
 def _run(rng, offset, n=300):
     """One recording, 12 features: CF 'tight' (a contact: small spread) and CF 'broad' (free
     space) apart in the first wrench feature; the whole recording shifted by ``offset``."""
@@ -59,10 +68,9 @@ def test_a_model_widened_by_the_offset_recognises_a_run_with_another_offset():
     shift = np.zeros(12)
     shift[:6] = [0.6, -0.4, 0.3, 0.1, -0.1, 0.05]     # another run: the sensor drifted
     Xn, yn = _run(rng, shift)
-    bias = [0.5] * 6 + [0.0] * 6
     for k in (1, 'auto'):
-        plain = CFClassifier(n_components=k).fit(X, y)
-        wide = CFClassifier(n_components=k, bias_std=bias).fit(X, y)
+        plain = fit_classifier(X, y, recipe=_offset(k))
+        wide = fit_classifier(X, y, recipe=_offset(k, [0.5] * 6))
         assert plain.score(X, y) > 0.99 and wide.score(X, y) > 0.99
         assert plain.score(Xn, yn) < 0.7            # 'tight' falls to the broad model
         assert wide.score(Xn, yn) > 0.97
@@ -77,10 +85,8 @@ def test_every_component_gets_exactly_the_bias_variance(structure, kind):
     # one recording: 2 s^2 (the training run's offset and the next run's, independent);
     # K recordings: 2 s^2 / K (their scatter is already in the fit)
     for groups, k in ((None, 1), (np.tile(np.repeat(np.arange(4), 50), 2), 4)):
-        plain = CFClassifier(n_components=2, structure=structure,
-                             covariance_type=kind).fit(X, y, groups)
-        wide = CFClassifier(n_components=2, structure=structure, covariance_type=kind,
-                            bias_std=bias.tolist()).fit(X, y, groups)
+        plain = fit_classifier(X, y, groups, _offset(2, None, kind, structure=structure))
+        wide = fit_classifier(X, y, groups, _offset(2, bias[:6], kind, structure=structure))
         add = 2.0 / k * (bias / plain.feature_scale_) ** 2
         for p, w in zip(plain.mixtures_, wide.mixtures_):
             if structure == 'joint':
@@ -92,28 +98,13 @@ def test_every_component_gets_exactly_the_bias_variance(structure, kind):
                                                rtol=1e-12)
 
 
-def test_bias_std_is_checked_and_kept_by_the_model_file(tmp_path):
-    rng = np.random.default_rng(SEED + 2)
-    X, y = _run(rng, np.zeros(12), n=150)
-    for bad, match in (([0.1] * 5, 'bias_std has 5 values for 12 features'),
-                       ([-0.1] * 12, 'bias_std must be None or a list of finite non-negative'),
-                       ([np.nan] * 12, 'finite non-negative'), ('big', 'finite non-negative')):
-        with pytest.raises(TrainingError, match=match):
-            CFClassifier(n_components=1, bias_std=bad).fit(X, y)
-    from cf_recognition.core.features import FeatureExtractor
-    from cf_recognition.core.model_io import CFModel
-    clf = CFClassifier(n_components='auto', bias_std=[0.4] * 6 + [0.0] * 6).fit(X, y)
-    save_model(CFModel(classifier=clf, extractor=FeatureExtractor()), tmp_path / 'm.npz')
-    back = load_model(tmp_path / 'm.npz').classifier
-    assert back.bias_std == [0.4] * 6 + [0.0] * 6
-    np.testing.assert_allclose(back.log_likelihoods(X[:20]), clf.log_likelihoods(X[:20]))
-
-
-@pytest.fixture(scope='module')
-def bag(tmp_path_factory):
-    segments = (('fs', 120), ('v-f', 150), ('fs', 120), ('f-f', 150), ('fs', 120))
-    return write_bag(tmp_path_factory.mktemp('bias_bags') / 'train',
-                     synthetic_samples(segments, seed=SEED))
+@pytest.mark.parametrize('bad, match', [((0.1,) * 5, 'needs 6 values'),
+                                        ((-0.1,) * 6, r'must be >= 0'),
+                                        ((np.nan,) * 6, 'finite number'),
+                                        (('big',) * 6, 'finite number')])
+def test_a_bad_offset_is_refused(bad, match):
+    with pytest.raises(TrainingError, match=match):
+        RunOffset(bad)
 
 
 def _train(capsys, bag, out, *extra):
@@ -130,7 +121,8 @@ def test_train_widens_by_default_and_says_so(tmp_path, capsys, bag):
     assert status == 0, err
     assert json.loads(out)['wrench_bias_std'] == list(DEFAULT_WRENCH_BIAS_STD)
     assert 'wrench widened for the run-to-run offset: std F 0.87 0.87 0.87 N' in err
-    assert load_model(tmp_path / 'd.npz').classifier.bias_std[6:] == [0.0] * 6
+    assert load_model(tmp_path / 'd.npz').metadata['recipe']['widen'][0] == {
+        'step': 'run_offset', 'wrench_std': list(DEFAULT_WRENCH_BIAS_STD)}
     status, out, err = _train(capsys, bag, tmp_path / 't.npz', '--wrench-bias-std', '1.5,0.2')
     assert status == 0 and json.loads(out)['wrench_bias_std'] == [1.5] * 3 + [0.2] * 3
     status, out, err = _train(capsys, bag, tmp_path / 'z.npz', '--wrench-bias-std', '0')
@@ -187,7 +179,7 @@ def test_the_next_run_estimate_of_one_recording_matches_runs_with_new_offsets():
     X, y = run(np.zeros(12))
     s = 0.6
     bias = [s] * 6 + [0.0] * 6
-    clf = CFClassifier(n_components='auto', bias_std=bias).fit(X, y)
+    clf = fit_classifier(X, y, recipe=_offset('auto', bias[:6]))
     estimate = clf.cv_report_['next_run']
     assert 'simulated run-to-run wrench offsets' in estimate['method']
     runs = []
@@ -200,11 +192,11 @@ def test_the_next_run_estimate_of_one_recording_matches_runs_with_new_offsets():
     # both are means over random offsets (the runs' standard error here about 0.01, the
     # estimate's 16 draws of two CFs' offsets about 0.02)
     assert abs(estimate['csr'] - np.mean(runs)) < 0.05
-    again = CFClassifier(n_components='auto', bias_std=bias).fit(X, y)
+    again = fit_classifier(X, y, recipe=_offset('auto', bias[:6]))
     assert again.cv_report_['next_run'] == estimate       # deterministic
-    small = CFClassifier(n_components='auto', bias_std=[0.1] * 6 + [0.0] * 6).fit(X, y)
+    small = fit_classifier(X, y, recipe=_offset('auto', [0.1] * 6))
     assert small.cv_report_['next_run']['csr'] > estimate['csr'] + 0.05
-    plain = CFClassifier(n_components='auto').fit(X, y)
+    plain = fit_classifier(X, y, recipe=_offset('auto'))
     assert plain.cv_report_['next_run']['csr'] == plain.score(X, y)
     assert 'no run-to-run offset assumed' in plain.cv_report_['next_run']['method']
 
@@ -215,7 +207,7 @@ def test_the_next_run_estimate_of_several_recordings_leaves_one_out():
     X = np.vstack([r[0] for r in runs])
     y = np.concatenate([r[1] for r in runs])
     groups = np.repeat(np.arange(3), len(runs[0][1]))
-    clf = CFClassifier(n_components='auto', bias_std=[0.3] * 6 + [0.0] * 6).fit(X, y, groups)
+    clf = fit_classifier(X, y, groups, _offset('auto', [0.3] * 6))
     report = clf.cv_report_
     assert report['next_run'] == {'csr': report['cv_csr_by_folds']['recordings'],
                                   'method': 'leave one recording out'}

@@ -34,6 +34,7 @@ import numpy as np
 from cf_recognition.cli.argtypes import nonnegative_float
 from cf_recognition.cli.inputs import overlap_warnings, print_warnings
 from cf_recognition.core.blas import one_blas_thread
+from cf_recognition.core.decision import classification_success_rate
 from cf_recognition.errors import CFRecognitionError
 from cf_recognition.training.recipe import DEFAULT, PAPER, CrossValidation, Fixed, Recipe
 from cf_recognition.training.train import NOMINAL_SAMPLE_RATE_HZ
@@ -85,8 +86,8 @@ def em_recipe(recipe: Recipe, n_components: int | str = 'auto',
 
 
 def method_factories(recipe: Recipe = DEFAULT, n_components: int | str = 'auto',
-                     reg_covar: float | None = None, blocks: dict | None = None,
-                     n_features: int = 12, sample_rate_hz: float = NOMINAL_SAMPLE_RATE_HZ
+                     reg_covar: float | None = None,
+                     sample_rate_hz: float = NOMINAL_SAMPLE_RATE_HZ
                      ) -> dict[str, Callable[[], object]]:
     """Method name -> zero-argument constructor of an unfitted classifier, in table order.
 
@@ -94,40 +95,25 @@ def method_factories(recipe: Recipe = DEFAULT, n_components: int | str = 'auto',
     what ``cf-recognition train`` builds) with ``n_components`` and ``reg_covar`` in place of
     its own (:func:`em_recipe`), 'EM-GMM (paper)' the paper's model
     (:data:`~cf_recognition.training.PAPER`, ``train --preset paper``), whose figures the
-    paper's columns hold. ``blocks`` and ``n_features``: the extractor's; ``sample_rate_hz``:
-    the training data's (the recipe's times in samples).
+    paper's columns hold. ``sample_rate_hz``: the training data's (the recipe's times in
+    samples).
     ``reg_covar`` (standardised units) is the variance floor of every density-based method
     (EM-GMM, CFC, Gaussian Bayes); None keeps each one's default (1e-6).
     """
     from cf_recognition.core.baselines import CFC, GSFCA, SGB, GaussianBayes
-    from cf_recognition.core.features import FEATURE_BLOCKS
-    from cf_recognition.training.train import classifier_for
-    blocks = FEATURE_BLOCKS if blocks is None else blocks
+    from cf_recognition.training.train import RecipeEstimator
     reg = {} if reg_covar is None else {'reg_covar': float(reg_covar)}
     em = em_recipe(recipe, n_components, reg_covar)
     paper = PAPER.replace(rejection_quantile=None, seed=recipe.seed, **reg)
     return {
-        'EM-GMM': lambda: classifier_for(em, blocks, n_features, sample_rate_hz),
-        'EM-GMM (paper)': lambda: classifier_for(paper, blocks, n_features, sample_rate_hz),
+        'EM-GMM': lambda: RecipeEstimator(em, sample_rate_hz),
+        'EM-GMM (paper)': lambda: RecipeEstimator(paper, sample_rate_hz),
         'GS-FCA': GSFCA,
         'SGB': SGB,
         'CFC': lambda: CFC(t_norm='min', **reg),
         'CFC (product)': lambda: CFC(t_norm='product', **reg),
         'Gaussian Bayes': lambda: GaussianBayes(**reg),
     }
-
-
-def classification_success_rate(predicted: np.ndarray, truth: np.ndarray,
-                                 labels: Sequence[str]) -> float | None:
-    """Share of ``predicted == truth`` (both (n,) str) over samples whose truth is in ``labels``.
-
-    None when no sample is of a CF in ``labels``.
-    """
-    truth = np.asarray(truth)
-    scored = np.isin(truth, list(labels))
-    if not np.any(scored):
-        return None
-    return float(np.mean(np.asarray(predicted)[scored] == truth[scored]))
 
 
 def compare_methods(X: np.ndarray, labels: np.ndarray, tests: dict[str, tuple[np.ndarray,
@@ -143,7 +129,7 @@ def compare_methods(X: np.ndarray, labels: np.ndarray, tests: dict[str, tuple[np
         groups: (n,) training bag of each sample, for the cross-validation of a validated
             EM-GMM (whose fit time includes it).
     """
-    from cf_recognition.core.classifier import CFClassifier
+    from cf_recognition.training.train import RecipeEstimator
     results = []
     with one_blas_thread():
         for name, make in factories.items():
@@ -152,7 +138,7 @@ def compare_methods(X: np.ndarray, labels: np.ndarray, tests: dict[str, tuple[np
             try:
                 clf = make()
                 start = time.perf_counter()
-                if isinstance(clf, CFClassifier):
+                if isinstance(clf, RecipeEstimator):
                     clf.fit(X, labels, groups=groups)
                 else:
                     clf.fit(X, labels)
@@ -262,8 +248,7 @@ def run(args: argparse.Namespace) -> int:
         tests['csr_b'] = (features(test_b), test_b.labels)
     X = features(train)
     train_labels = sorted(set(train.labels.tolist()))
-    factories = method_factories(recipe, args.components, args.reg_covar, extractor.blocks,
-                                 X.shape[1], rate)
+    factories = method_factories(recipe, args.components, args.reg_covar, rate)
     results = compare_methods(X, train.labels, tests, factories, groups=train.source)
 
     if args.json:

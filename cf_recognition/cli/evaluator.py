@@ -30,6 +30,7 @@ from cf_recognition.cli.trainer import (
     resolve_labels,
     vocabulary_of,
 )
+from cf_recognition.core.decision import classification_success_rate
 from cf_recognition.errors import CFRecognitionError
 from cf_recognition.names import DEFAULT_DWELL_TIME_S, OTHER, SMOOTHING_CHOICES, UNKNOWN
 
@@ -115,6 +116,7 @@ def summarise(truth: np.ndarray, predicted: np.ndarray, labels: tuple[str, ...],
             confusion[i, column_of[str(c)]] += n
     n_scored = int(np.count_nonzero(scored))
     n_correct = int(np.trace(confusion[:, :len(labels)]))
+    csr = classification_success_rate(predicted, truth, labels)
     per_cf = {}
     for i, cf in enumerate(labels):
         n_cf = int(confusion[i].sum())
@@ -132,7 +134,7 @@ def summarise(truth: np.ndarray, predicted: np.ndarray, labels: tuple[str, ...],
                        'classified_as': classified_as(mask)}
     other = outside.pop(OTHER, {'n_samples': 0, 'classified_as': {}})
     result = {
-        'csr': float(n_correct / n_scored) if n_scored else None,
+        'csr': csr,
         'n_samples': n_scored,
         'n_correct': n_correct,
         'labels': list(labels),

@@ -16,6 +16,8 @@ matplotlib.use('Agg')
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from cf_recognition.core.visits import visits  # noqa: E402
+
 #: axis labels of the 12 features, in FEATURE_NAMES order
 SIGNAL_LABELS = {
     'fx_n': '$f_x$ (N)', 'fy_n': '$f_y$ (N)', 'fz_n': '$f_z$ (N)',
@@ -234,9 +236,7 @@ def figure2_segmentation(path: str | Path, time_s: np.ndarray, features: np.ndar
     fig, axes = plt.subplots(4, 1, figsize=(13, 9.5), sharex=True)
     truth_runs = []
     if truth is not None:
-        change = np.flatnonzero(truth[1:] != truth[:-1]) + 1
-        starts = np.concatenate([[0], change])
-        ends = np.concatenate([change, [truth.size]])
+        starts, ends = visits(truth)
         truth_runs = [(time_s[s], time_s[e - 1], str(truth[s])) for s, e in zip(starts, ends)]
     for ax, (values, ylabel, names) in zip(axes, panels):
         for start, stop, cf in segments:

@@ -31,7 +31,6 @@ from cf_recognition.cli.argtypes import nonnegative_float, nonnegative_int
 from cf_recognition.cli.inputs import overlap_warnings, print_warnings
 from cf_recognition.core.mixture.gaussian import COVARIANCE_TYPES
 from cf_recognition.core.pairing import DEFAULT_MAX_POSE_AGE_S, PAIR_EXACT, PAIRING_MODES
-from cf_recognition.core.selection import SAMPLES_PER_PARAMETER
 from cf_recognition.errors import CFRecognitionError, DatasetError
 from cf_recognition.io.outputs import check_output_path
 from cf_recognition.training.recipe import (
@@ -51,6 +50,7 @@ from cf_recognition.training.recipe import (
     Recipe,
     RunOffset,
 )
+from cf_recognition.training.selection import SAMPLES_PER_PARAMETER
 
 HELP = 'train the EM-GMM CF classifier from rosbag2 recordings (labels: topic or segmentation file)'
 
@@ -568,8 +568,10 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
     print(f'training time: read {read_s:.3f} s + fit {fit_s:.3f} s (features '
           f'{timing["features_s"]:.3f} s) = {read_s + fit_s:.3f} s for {len(dataset)} samples',
           file=out)
-    bias = clf.bias_std
-    if bias is not None and any(bias):
+    offset, ramp, poses = (recipe.step(name) for name in ('run_offset', 'load_ramp',
+                                                          'contact_poses'))
+    bias = None if offset is None or not any(offset.wrench_std) else offset.wrench_std
+    if bias is not None:
         print('wrench widened for the run-to-run offset: std F ' +
               ' '.join(f'{v:g}' for v in bias[:3]) + ' N, T ' +
               ' '.join(f'{v:g}' for v in bias[3:6]) + ' N m (--wrench-bias-std; 0: none)',
@@ -577,19 +579,19 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
     else:
         print('no run-to-run wrench offset modelled (--wrench-bias-std 0 or --preset paper)',
               file=out)
-    from cf_recognition.core.classifier import measured_load_ramp_share
+    from cf_recognition.training.estimates import measured_load_ramp_share
     ramps = measured_load_ramp_share(dataset.wrench[:, :3], dataset.labels, dataset.source)
     seen = ('no contact in these bags starts or ends in free space' if ramps is None else
             f'in these bags {100 * ramps:.1f} % of the samples of contacts next to free space '
             'lie below 90 % of their held load')
-    if clf.load_ramp:
-        print(f'contact CFs fitted with {clf.load_ramp:g} times their samples as load-ramp '
+    if ramp is not None and ramp.share:
+        print(f'contact CFs fitted with {ramp.share:g} times their samples as load-ramp '
               f'copies (--load-ramp; 0: none); {seen}', file=out)
     else:
         print(f'no load-ramp copies (--load-ramp 0 or --preset paper); {seen}', file=out)
-    if clf.contact_pose_spread:
+    if poses is not None and poses.spread:
         print(f'contact CFs (all but {clf.free_space_label_}) widened in pose: covariance '
-              f'times 1 + {clf.contact_pose_spread:g} (--contact-pose-spread; 0: none)',
+              f'times 1 + {poses.spread:g} (--contact-pose-spread; 0: none)',
               file=out)
     else:
         print('contact poses not widened (--contact-pose-spread 0 or --preset paper)',
@@ -608,16 +610,16 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
         selected = (cv['selected'] if cv is not None else
                     {r['label']: {'n_components': r['n_components'],
                                   'covariance_type': clf.covariance_types_[r['label']],
-                                  'reg_covar': clf.reg_covar, 'prior_strength': 0.0}
+                                  'reg_covar': recipe.reg_covar, 'prior_strength': 0.0}
                      for r in clf.fit_report_})
         result = {
             'model': str(model_path), 'model_id': model.model_id,
             'preset': None if recipe.name == 'default' else recipe.name, 'recipe': recipe.name,
             'n_samples': len(dataset),
-            'wrench_bias_std': None if clf.bias_std is None else list(clf.bias_std[:6]),
-            'load_ramp': float(clf.load_ramp),
+            'wrench_bias_std': None if bias is None else list(bias),
+            'load_ramp': 0.0 if ramp is None else ramp.share,
             'load_ramp_measured': ramps,
-            'contact_pose_spread': float(clf.contact_pose_spread),
+            'contact_pose_spread': 0.0 if poses is None else poses.spread,
             'cv_csr': None if cv is None else cv['cv_csr'],
             'cv_csr_by_folds': None if cv is None else cv.get('cv_csr_by_folds') or None,
             'next_run_csr': next_run.get('csr'),

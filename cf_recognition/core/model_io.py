@@ -7,11 +7,11 @@ key                             content
 ==============================  ===============================================================
 ``metadata_json``               0-d unicode array: JSON with ``format`` ('cf_recognition.model'),
                                 ``format_version``, ``labels``, ``feature_names``,
-                                ``structure``, ``covariance_type``, ``covariance_types`` and
-                                ``n_components`` (per CF; ``covariance_types`` absent in
-                                older files: every CF has ``covariance_type``),
-                                ``training`` (classifier settings), ``fit_report``, the
-                                caller's ``metadata``, ``cv`` (the cross-validated
+                                ``structure``, ``covariance_types`` and ``n_components``
+                                (per CF), ``free_space`` (the CF of free space),
+                                ``fit_report``, the caller's ``metadata`` (from ``train``:
+                                the ``recipe`` it was trained with, ``sample_rate_hz``,
+                                ``dwell_time_s``, sources, ...), ``cv`` (the cross-validated
                                 selection's record, when it chose the mixtures) and, when
                                 the rejection thresholds
                                 were calibrated on held-out data, ``rejection_calibration``
@@ -36,7 +36,12 @@ key                             content
 
 Optional arrays are added under new keys; a reader ignores keys it does not know (they are
 still covered by the hash), so adding one is not a format break. ``format_version`` changes
-only when an existing key changes meaning.
+only when an existing key changes meaning or goes.
+
+Version 1 (before the training layer) held ``training``, the classifier's constructor
+arguments, and one ``covariance_type`` for files without ``covariance_types``, and no
+``free_space``: such files still load (their free space is the CF whose mixture has the
+weakest mean force, as version 1's readers took it); version 2 stores what was fitted only.
 """
 from __future__ import annotations
 
@@ -56,8 +61,7 @@ from cf_recognition.core.bounded import loads_json, regular_file_size
 from cf_recognition.core.classifier import CFClassifier
 from cf_recognition.core.features import FEATURE_NAMES, FeatureExtractor
 from cf_recognition.core.fixture import FixturePose
-from cf_recognition.core.gmm import COVARIANCE_TYPES, GaussianMixture
-from cf_recognition.core.mixture.gaussian import covariance_shape
+from cf_recognition.core.mixture.gaussian import COVARIANCE_TYPES, GaussianMixture, covariance_shape
 from cf_recognition.core.schema import Field, Mapping, check, label_field
 from cf_recognition.errors import CFRecognitionError, ModelFileError
 
@@ -65,7 +69,9 @@ __all__ = ['CFModel', 'FORMAT', 'FORMAT_VERSION', 'content_sha256', 'is_model_fi
            'load_model', 'model_to_arrays', 'save_model', 'write_arrays']
 
 FORMAT = 'cf_recognition.model'
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+#: the versions this reader loads
+READ_VERSIONS = (1, 2)
 HASH_KEY = 'content_sha256'
 _REQUIRED = ('metadata_json', 'labels', 'feature_names', 'feature_mean', 'feature_scale',
              'log_priors', 'reference_quaternion_xyzw', HASH_KEY)
@@ -157,24 +163,20 @@ def model_to_arrays(model: CFModel) -> dict:
         'labels': list(clf.labels_),
         'feature_names': list(model.extractor.feature_names),
         'structure': clf.structure,
-        'covariance_type': clf.covariance_type if joint else 'full',
-        'covariance_types': {cf: (getattr(clf, 'covariance_types_', {}).get(cf)
-                                  or (clf.covariance_type if joint else 'full'))
-                             for cf in clf.labels_},
+        'covariance_types': dict(clf.covariance_types_),
         'n_components': {cf: clf.n_components_[cf] for cf in clf.labels_},
-        'training': clf.get_params(),
+        'free_space': clf.free_space_label_,
+        'rejection_quantile': clf.rejection_quantile_,
         'fit_report': clf.fit_report_,
         'metadata': model.metadata,
         'pose_frame': model.extractor.pose_frame,
     }
     if model.extractor.training_fixture is not None:
         meta['training_fixture_pose'] = model.extractor.training_fixture.values
-    calibration = getattr(clf, 'rejection_calibration_', None)
-    if calibration is not None:
-        meta['rejection_calibration'] = calibration
-    cv_report = getattr(clf, 'cv_report_', None)
-    if cv_report is not None:
-        meta['cv'] = cv_report
+    if clf.rejection_calibration_ is not None:
+        meta['rejection_calibration'] = clf.rejection_calibration_
+    if clf.cv_report_ is not None:
+        meta['cv'] = clf.cv_report_
     try:
         meta_text = json.dumps(_json_ready(meta), sort_keys=True, allow_nan=False)
     except (TypeError, ValueError) as err:
@@ -267,6 +269,14 @@ def save_model(model: CFModel, path) -> Path:
 # loading
 # --------------------------------------------------------------------------------------------
 
+#: what ``train`` writes into a model's free ``metadata`` that the pipeline reads later: checked
+#: at load, so that no later parameter change meets a bad value
+TRAINING_METADATA_SCHEMA = Mapping({
+    'dwell_time_s': Field('number', above=0.0, high=1e6, nullable=True),
+    'sample_rate_hz': Field('number', above=0.0, high=1e9, nullable=True),
+    'recipe': Field('mapping', nullable=True),
+}, open=True)
+
 #: the metadata JSON of a model file (open: keys a later version adds are kept, unread)
 METADATA_SCHEMA = Mapping({
     'format': Field('str'),
@@ -277,13 +287,15 @@ METADATA_SCHEMA = Mapping({
     'structure': Field('str', choices=('joint', 'per_signal')),
     'covariance_type': Field('str'),   # one of COVARIANCE_TYPES: checked below
     'n_components': Field('mapping', nullable=True),
-    'training': Field('mapping'),
+    'training': Field('mapping'),                 # version 1 only, not read
+    'free_space': label_field(nullable=True),
+    'rejection_quantile': Field('number', above=0.0, high=0.5, nullable=True),
     'fit_report': Field('list', nullable=True, items=Field('mapping')),
-    'metadata': Field('mapping', nullable=True),
+    'metadata': Field('mapping', nullable=True, keys=TRAINING_METADATA_SCHEMA),
     'rejection_calibration': Field('mapping', nullable=True),
     'pose_frame': Field('str'),
     'training_fixture_pose': Field('any'),   # FixturePose.from_values checks it
-}, required=('format', 'format_version', 'labels', 'feature_names', 'structure', 'training'),
+}, required=('format', 'format_version', 'labels', 'feature_names', 'structure'),
     open=True)
 
 
@@ -435,6 +447,14 @@ def _load_mixture(arrays: dict, prefix: str, d: int, covariance_type: str, cf: s
                              'definite: the model is numerically broken; retrain') from err
 
 
+def _weakest_mixture_force(labels, mixtures, mean: np.ndarray, scale: np.ndarray) -> str:
+    """Free space of a version-1 file, which does not store it: the CF whose mixture has the
+    weakest mean force (raw units), the rule version 1's readers applied."""
+    force = [np.linalg.norm((mix.weights_ @ mix.means_)[:3] * scale[:3] + mean[:3])
+             for mix in mixtures]
+    return labels[int(np.argmin(force))]
+
+
 def load_model(path, feature_names=FEATURE_NAMES) -> CFModel:
     """Load and validate a model file.
 
@@ -455,13 +475,16 @@ def load_model(path, feature_names=FEATURE_NAMES) -> CFModel:
         raise ModelFileError(f'{path}: not a {FORMAT} file (format '
                              f'{meta.get("format") if isinstance(meta, dict) else None!r})')
     version = meta.get('format_version')
-    if version != FORMAT_VERSION:
+    if version not in READ_VERSIONS:
         hint = ('upgrade cf_recognition' if isinstance(version, int) and version > FORMAT_VERSION
                 else 'retrain the model with this version')
         raise ModelFileError(f'{path}: model format version {version!r}, this cf_recognition '
-                             f'reads version {FORMAT_VERSION}: {hint}')
+                             f'reads versions {", ".join(map(str, READ_VERSIONS))}: {hint}')
     # a Mapping schema gives back a dict
     meta = cast(dict, check(meta, METADATA_SCHEMA, 'metadata', ModelFileError, where=str(path)))
+    if version >= 2 and 'training' in meta:
+        raise ModelFileError(f'{path}: metadata holds \'training\', a key of format version 1 '
+                             f'only, in a version {version} file: the file was edited; retrain')
 
     labels_arr, names_arr = arrays['labels'], arrays['feature_names']
     for key, a in (('labels', labels_arr), ('feature_names', names_arr)):
@@ -533,23 +556,28 @@ def load_model(path, feature_names=FEATURE_NAMES) -> CFModel:
                              f'computed {actual_hash[:12]}): the file was modified or corrupted; '
                              're-copy or retrain it')
 
-    params = dict(meta['training'])
-    for key in ('n_components_range', 'covariance_candidates', 'reg_covar_candidates',
-                'prior_strength_candidates'):  # tuples in the constructor, lists in JSON
-        if isinstance(params.get(key), list):
-            params[key] = tuple(params[key])
+    free = meta.get('free_space')
+    if free is not None and free not in labels:
+        raise ModelFileError(f'{path}: metadata free_space {free!r} is not one of the CFs '
+                             f'{list(labels)}: the file is inconsistent; retrain')
+    if free is None and structure == 'joint':
+        free = _weakest_mixture_force(labels, mixtures, mean, scale)
     try:
-        classifier = CFClassifier.from_fitted(
-            params, labels, mean, scale, log_priors, mixtures, thresholds,
-            fit_report=meta.get('fit_report'), rejection_calibration=calibration,
-            cv_report=meta.get('cv'))
+        classifier = CFClassifier(labels, mean, scale, log_priors, mixtures, structure,
+                                  thresholds, free)
+        classifier.fit_report_ = list(meta.get('fit_report') or [])
+        classifier.rejection_quantile_ = (meta.get('rejection_quantile') if version >= 2 else
+                                          dict(meta.get('training') or {}).get(
+                                              'rejection_quantile'))
+        classifier.rejection_calibration_ = calibration
+        classifier.cv_report_ = None if meta.get('cv') is None else dict(meta['cv'])
         frame = meta.get('pose_frame', 'base')
         training_fixture = meta.get('training_fixture_pose')
         if training_fixture is not None:
             training_fixture = FixturePose.from_values(training_fixture, 'training_fixture_pose')
         extractor = FeatureExtractor(ref, frame, training_fixture=training_fixture)
     except (TypeError, ValueError, KeyError, AttributeError, CFRecognitionError) as err:
-        # wrong-typed classifier settings in a file whose hash matches (written by hand)
+        # wrong-typed records in a file whose hash matches (written by hand)
         raise ModelFileError(f'{path}: cannot rebuild the model ({type(err).__name__}: '
                              f'{err}); retrain') from err
     return CFModel(classifier=classifier, extractor=extractor,

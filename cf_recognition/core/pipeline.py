@@ -5,7 +5,9 @@ decision options, used by both consumers so they decide alike (docs/architecture
 pipeline"):
 
 - the recognizer node calls :meth:`RecognitionPipeline.step` once per paired sample;
-- ``cf-recognition evaluate`` calls :meth:`RecognitionPipeline.run` over a whole recording.
+- ``cf-recognition evaluate`` scores a whole recording and calls
+  :meth:`RecognitionPipeline.decide` (what :meth:`RecognitionPipeline.run` does after
+  extracting the features).
 
 The stages, in order:
 
@@ -15,16 +17,18 @@ The stages, in order:
    between consecutive samples (their stamps), so a dropped message widens the transition
    exactly as it did in time; a stamp going backwards (the source restarted) starts the filter
    again from the model's priors; without smoothing the posterior is scores + log priors;
-4. decision: the CF of the highest posterior, or ``unknown`` when the sample is unexplained.
+4. decision: :func:`cf_recognition.core.decision.decide`, the one rule of
+   ``CFClassifier.predict`` and the training estimates too: the CF of the highest posterior,
+   or ``unknown`` when the sample is unexplained.
 
 A sample is ``unknown`` when no CF gives it any likelihood (-inf for every CF: finite inputs
-far outside every model), whatever ``reject_unknown`` says, as ``CFClassifier.predict`` does:
-naming an arbitrary CF would be a guess. The HMM still steps over such a sample, which carries
-no information: its posterior is the prediction from the samples before. With
-``reject_unknown`` a sample below every CF's rejection threshold is ``unknown`` too (the
-filter is updated with its scores all the same). NaN or +inf scores are not a decision: both
-paths raise :class:`~cf_recognition.errors.FeatureError` (the node counts and drops the
-sample, the evaluator never sees one as its datasets hold valid samples only).
+far outside every model), whatever ``reject_unknown`` says: naming an arbitrary CF would be a
+guess. The HMM still steps over such a sample, which carries no information: its posterior is
+the prediction from the samples before. With ``reject_unknown`` a sample below every CF's
+rejection threshold is ``unknown`` too (the filter is updated with its scores all the same).
+NaN or +inf scores are not a decision: both paths raise
+:class:`~cf_recognition.errors.FeatureError` (the node counts and drops the sample, the
+evaluator never sees one as its datasets hold valid samples only).
 
 Pairing (which wrench goes with which pose) happens before the pipeline: online in
 :mod:`cf_recognition.core.pairing`, offline in the dataset loader. The stand's pose of a
@@ -41,6 +45,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from cf_recognition.core.decision import decide
+from cf_recognition.core.visits import visits
 from cf_recognition.errors import CFRecognitionError, FeatureError
 from cf_recognition.names import DEFAULT_DWELL_TIME_S, SMOOTHING_CHOICES, UNKNOWN
 
@@ -87,6 +93,10 @@ class RecognitionPipeline:
         Expected time a CF lasts, for ``smoothing='hmm'``; None or 0 takes the model's
         (``metadata['dwell_time_s']``, the trainer's measurement), else
         :data:`~cf_recognition.names.DEFAULT_DWELL_TIME_S`.
+
+    Raises PipelineError with the reason for settings it cannot work with (an unknown
+    smoothing, a dwell time that is no positive finite number, rejection without thresholds),
+    so a caller (the node's parameter callback) can refuse them and keep its pipeline.
     reject_unknown : bool
         Decide ``unknown`` for samples below every CF's rejection threshold (the model must
         have thresholds).
@@ -118,15 +128,14 @@ class RecognitionPipeline:
         self._log_prior_list = self._log_prior.tolist()
         self._transform_one = model.extractor.transform_one
         self._log_likelihoods_one = classifier.log_likelihoods_one
-        self._is_unknown = _unknown_test(classifier, len(self.labels)) if reject_unknown \
+        self._thresholds = _thresholds(classifier, len(self.labels)) if reject_unknown \
             else None
         self.smoother = None
         self.dwell_time_s: float | None = None
         if smoothing == 'hmm':
             from cf_recognition.core.smoothing import StickyHMM
 
-            self.dwell_time_s = float(dwell_time_s or model.metadata.get('dwell_time_s')
-                                      or DEFAULT_DWELL_TIME_S)
+            self.dwell_time_s = _dwell_time_s(dwell_time_s, model.metadata.get('dwell_time_s'))
             self.smoother = StickyHMM(len(self.labels), dwell_time_s=self.dwell_time_s,
                                       sample_rate_hz=HMM_NOMINAL_RATE_HZ,
                                       initial=self._log_prior)
@@ -150,8 +159,6 @@ class RecognitionPipeline:
         top = max(ll)
         if top - top != 0.0 and top != -math.inf:  # NaN or +inf
             raise FeatureError('the sample scores NaN or +inf: it cannot be decided')
-        unknown = top == -math.inf or (self._is_unknown is not None
-                                       and bool(self._is_unknown(log_likelihood)[0]))
         if self.smoother is None:
             log_post = [a + b for a, b in zip(ll, self._log_prior_list)]
         else:
@@ -164,9 +171,8 @@ class RecognitionPipeline:
             log_post = self.smoother.update(log_likelihood, elapsed_s=elapsed_s).tolist()
         self.log_likelihood = log_likelihood
         self.log_posterior = log_post
-        if unknown:
-            return UNKNOWN
-        return self.labels[log_post.index(max(log_post))]
+        return str(self._label_array[decide(log_likelihood, self._log_prior, self._thresholds,
+                                            log_post)[0]])
 
     def use_fixture(self, fixture) -> None:
         """Take poses relative to ``fixture`` (a FixturePose) from the next :meth:`step` on.
@@ -206,22 +212,19 @@ class RecognitionPipeline:
         if np.isnan(ll).any() or np.isposinf(ll).any():
             raise FeatureError('some samples score NaN or +inf: drop invalid samples '
                                '(features.valid_sample_mask) before deciding')
-        unknown = np.isneginf(ll).all(axis=1)
-        if self._is_unknown is not None and len(ll):
-            unknown |= self._is_unknown(ll)
         if self.smoother is None:
             log_post = ll + self._log_prior
         else:
             log_post = np.empty_like(ll)
-            groups = [np.arange(len(ll))] if source is None else _runs_of(np.asarray(source))
-            for index in groups:
+            starts, ends = (np.zeros(1, int), np.full(1, len(ll))) if source is None else \
+                visits(np.asarray(source))
+            for index in (np.arange(a, b) for a, b in zip(starts, ends)):
                 elapsed_s = np.empty(index.size)
                 elapsed_s[0] = math.nan
                 elapsed_s[1:] = np.diff(stamps[index]) * 1e-9
                 elapsed_s[elapsed_s < 0.0] = math.nan  # a restart: start over, as step does
                 log_post[index] = self.smoother.filter(ll[index], elapsed_s=elapsed_s)
-        winner = np.where(unknown, len(self.labels), np.argmax(log_post, axis=1)) if len(ll) \
-            else np.zeros(0, dtype=int)
+        winner = decide(ll, self._log_prior, self._thresholds, log_post)
         return Decisions(self._label_array[winner], ll, log_post)
 
     # ------------------------------------------------------------------------------ report
@@ -235,21 +238,23 @@ class RecognitionPipeline:
         return used
 
 
-def _runs_of(source: np.ndarray) -> list[np.ndarray]:
-    """Indices of each recording in ``source`` (n,), in order of first appearance."""
-    _, first = np.unique(source, return_index=True)
-    return [np.flatnonzero(source == source[i]) for i in np.sort(first)]
+def _thresholds(classifier, n_cf: int) -> np.ndarray:
+    """The classifier's rejection thresholds (n_cf,); PipelineError when it has none."""
+    thresholds = getattr(classifier, 'rejection_thresholds_', None)
+    if thresholds is None or np.shape(thresholds) != (n_cf,):
+        raise PipelineError('reject_unknown cannot be used with this model: it has no '
+                            'rejection thresholds (train with a rejection quantile, or '
+                            'calibrate them)')
+    return np.asarray(thresholds, dtype=float)
 
 
-def _unknown_test(classifier, n_cf: int):
-    """The classifier's ``is_unknown`` (log-likelihoods (n, n_cf) -> bool (n,)), checked."""
-    test = getattr(classifier, 'is_unknown', None)
-    if test is None:
-        raise PipelineError('reject_unknown needs a classifier with unknown-CF rejection '
-                            '(is_unknown), which this model lacks')
-    try:
-        test(np.zeros((1, n_cf)))
-    except CFRecognitionError as err:
-        raise PipelineError(f'reject_unknown cannot be used with this model: {err}') from err
-    return test
+def _dwell_time_s(given, stored) -> float:
+    """The HMM's dwell time: ``given`` (None or 0: the model's ``stored``, None: the default);
+    PipelineError unless it is a positive finite number."""
+    value = given or stored or DEFAULT_DWELL_TIME_S
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)) or \
+            not (math.isfinite(value) and value > 0.0):
+        where = 'the model\'s metadata dwell_time_s' if not given else 'dwell_time_s'
+        raise PipelineError(f'{where} must be a positive number of seconds, got {value!r}')
+    return float(value)
 

@@ -157,11 +157,12 @@ class FixtureRegistration:
         self._scale = np.asarray(classifier.feature_scale_, dtype=np.float64)
         self._labels = tuple(classifier.labels_)
         log_priors = np.asarray(classifier.log_priors_, dtype=np.float64)
-        # the free-space CF: the one whose mixture has the weakest mean force; its samples do
-        # not enter the window and its components not the E-step
-        force = [np.linalg.norm((mix.weights_ @ mix.means_)[:3] * self._scale[:3]
-                                + self._mean[:3]) for mix in classifier.mixtures_]
-        self._free_cf = int(np.argmin(force))
+        # free space (the model's, as training took it): its samples do not enter the window
+        # and its components not the E-step
+        if classifier.free_space_label_ is None:
+            raise FeatureError('fixture registration needs to know the model\'s free space, '
+                               'which this model does not record: retrain it')
+        self._free_cf = self._labels.index(classifier.free_space_label_)
         means, covariances, log_weights, cf_rows = [], [], [], []
         for i, (prior, mix) in enumerate(zip(log_priors, classifier.mixtures_)):
             means.append(mix.means_)

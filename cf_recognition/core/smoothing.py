@@ -40,6 +40,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from cf_recognition.core.numeric import logsumexp
+from cf_recognition.core.visits import visits
 from cf_recognition.errors import CFRecognitionError
 
 __all__ = ['SmoothingError', 'StickyHMM', 'switch_probability_from_dwell_time',
@@ -100,16 +101,13 @@ def mean_dwell_time_s(labels: Sequence[str] | np.ndarray, sample_rate_hz: float,
     if labels.ndim != 1 or labels.size == 0:
         raise SmoothingError(f'labels has shape {labels.shape}; expected a non-empty 1-D '
                              'sequence of per-sample CF labels')
-    new_run = np.ones(labels.size, dtype=bool)
-    new_run[1:] = labels[1:] != labels[:-1]
     if source is not None:
         source = np.asarray(source)
         if source.shape != labels.shape:
             raise SmoothingError(f'source has shape {source.shape}; expected {labels.shape} '
                                  '(one recording index per label)')
-        new_run[1:] |= source[1:] != source[:-1]
-    starts = np.flatnonzero(new_run)
-    lengths = np.diff(np.append(starts, labels.size))
+    starts, ends = visits(labels, source)
+    lengths = ends - starts
     keep = ~np.isin(labels[starts], list(ignore)) if ignore else np.ones(starts.size, bool)
     if not keep.any():
         raise SmoothingError(f'every run is labelled one of {tuple(ignore)}: '

@@ -1,8 +1,10 @@
-"""How a model is made: the recipe and the training call (docs/architecture.md, "The training
-layer"). Depends on ``cf_recognition.core`` only; ``io``, ``ros`` and ``cli`` use it."""
+"""How a model is made: the recipe, its steps, the selection and the training call
+(docs/architecture.md, "The training layer"). Depends on ``cf_recognition.core`` only; ``io``,
+``ros`` and ``cli`` use it."""
 from cf_recognition.training.recipe import (
     BIC,
     DEFAULT,
+    EM,
     PAPER,
     RECIPES,
     ContactPoses,
@@ -13,7 +15,8 @@ from cf_recognition.training.recipe import (
     Recipe,
     RunOffset,
 )
-from cf_recognition.training.train import fit_classifier, train
+from cf_recognition.training.train import RecipeEstimator, fit_classifier, train
 
-__all__ = ['BIC', 'DEFAULT', 'PAPER', 'RECIPES', 'ContactPoses', 'CrossValidation', 'Features',
-           'Fixed', 'LoadRamp', 'Recipe', 'RunOffset', 'fit_classifier', 'train']
+__all__ = ['BIC', 'DEFAULT', 'EM', 'PAPER', 'RECIPES', 'ContactPoses', 'CrossValidation',
+           'Features', 'Fixed', 'LoadRamp', 'Recipe', 'RecipeEstimator', 'RunOffset',
+           'fit_classifier', 'train']

@@ -13,9 +13,12 @@ model (``--preset paper``). A variant is ``DEFAULT.replace(...)`` or
 ``DEFAULT.without('load_ramp')``; a recipe is stored in every model file (:meth:`to_dict`)
 and read back with :meth:`Recipe.from_dict`.
 
-A new step is one frozen dataclass with a unique ``name`` registered with :func:`step` (and
-the numeric method its kind needs: ``augment`` or ``widen``), added to the recipes that use it.
-A new feature option is one field of :class:`Features`.
+A new step is one frozen dataclass with a unique ``name`` and ``kind``, registered with
+:func:`step`, and the method its kind calls (``augment(Zc, cf_index, seed, context)`` -> Zc
+with rows added, or ``widen(mixture, n_recordings, cf_index, context, feature)`` -> a
+mixture; standardised units, ``context`` a :class:`cf_recognition.training.fit.FitContext`
+naming free space and the feature blocks), added to the recipes that use it. A new feature
+option is one field of :class:`Features`.
 """
 from __future__ import annotations
 
@@ -24,9 +27,11 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
+import numpy as np
+
 from cf_recognition.errors import TrainingError
 
-__all__ = ['Recipe', 'Features', 'LoadRamp', 'RunOffset', 'ContactPoses', 'CrossValidation',
+__all__ = ['Recipe', 'EM', 'Features', 'LoadRamp', 'RunOffset', 'ContactPoses', 'CrossValidation',
            'BIC', 'Fixed', 'DEFAULT', 'PAPER', 'RECIPES', 'DEFAULT_WRENCH_BIAS_STD',
            'DEFAULT_LOAD_RAMP', 'DEFAULT_CONTACT_POSE_SPREAD', 'DEFAULT_REJECTION_QUANTILE',
            'COVARIANCE_TYPES', 'FOLD_SCHEMES', 'CRITERIA', 'STRUCTURES', 'PRIORS', 'step']
@@ -134,6 +139,20 @@ class LoadRamp:
     def __post_init__(self) -> None:
         _number(self.share, 'load_ramp share', 0.0, 1.0)
 
+    def augment(self, Zc: np.ndarray, cf_index: int, seed: int, context) -> np.ndarray:
+        """Zc (one CF's standardised samples) with its copies appended; Zc itself for free
+        space. Deterministic in (seed, len(Zc))."""
+        n = Zc.shape[0]
+        k = int(round(float(self.share) * n))
+        if cf_index == context.free_index or k == 0:
+            return Zc
+        wrench = context.columns('wrench')
+        rng = np.random.default_rng([int(seed), n, 2])
+        copies = Zc[rng.choice(n, size=k, replace=False)].copy()
+        w0 = context.free_mean[wrench]
+        copies[:, wrench] = w0 + rng.uniform(0.0, 1.0, (k, 1)) * (copies[:, wrench] - w0)
+        return np.concatenate([Zc, copies])
+
 
 # ----------------------------------------------------------------------------- widening
 @step
@@ -161,6 +180,16 @@ class RunOffset:
             _number(v, 'run_offset wrench_std', 0.0)
         object.__setattr__(self, 'wrench_std', tuple(float(v) for v in values))
 
+    def widen(self, mix, n_recordings: int, cf_index: int, context, feature=None):
+        """``mix`` with ``diag(2 s**2 / K)`` added on the wrench (standardised units);
+        ``feature``: the one signal of a 1-D mixture."""
+        if not any(self.wrench_std):
+            return mix
+        std = np.zeros(context.scale.shape[0])
+        std[context.columns('wrench')] = self.wrench_std
+        add = (std / context.scale) ** 2 * (2.0 / n_recordings)
+        return mix.with_added_variance(add if feature is None else add[[feature]])
+
 
 @step
 @dataclass(frozen=True)
@@ -175,6 +204,16 @@ class ContactPoses:
 
     def __post_init__(self) -> None:
         _number(self.spread, 'contact_poses spread', 0.0)
+
+    def widen(self, mix, n_recordings: int, cf_index: int, context, feature=None):
+        """A contact CF's ``mix`` with its pose block times 1 + spread (free space's as it
+        is); ``feature``: the one signal of a 1-D mixture."""
+        if not self.spread or cf_index == context.free_index:
+            return mix
+        pose = context.columns('pose')
+        if feature is None:
+            return mix.with_block_inflated(pose, 1.0 + self.spread)
+        return mix.with_block_inflated([0], 1.0 + self.spread) if feature in pose else mix
 
 
 # ---------------------------------------------------------------------------- selection
@@ -249,6 +288,21 @@ class CrossValidation:
 SELECTIONS: dict[str, type] = {cls.method: cls for cls in (Fixed, BIC, CrossValidation)}
 
 
+@dataclass(frozen=True)
+class EM:
+    """How every mixture is fitted: EM stops when the mean log-likelihood changes by less than
+    ``tol`` or after ``max_iter`` iterations, best of ``n_init`` k-means starts."""
+
+    tol: float = 1e-3
+    max_iter: int = 100
+    n_init: int = 1
+
+    def __post_init__(self) -> None:
+        _number(self.tol, 'em tol', above=0.0)
+        _count(self.max_iter, 'em max_iter')
+        _count(self.n_init, 'em n_init')
+
+
 # -------------------------------------------------------------------------------- recipe
 @dataclass(frozen=True)
 class Recipe:
@@ -264,6 +318,7 @@ class Recipe:
     reg_covar: float = 1e-6
     rejection_quantile: float | None = DEFAULT_REJECTION_QUANTILE
     seed: int = 0
+    em: EM = field(default_factory=EM)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, 'augment', tuple(self.augment))
@@ -332,7 +387,7 @@ class Recipe:
                 'selection': {'method': self.selection.method, **fields(self.selection)},
                 'structure': self.structure, 'priors': self.priors,
                 'reg_covar': self.reg_covar, 'rejection_quantile': self.rejection_quantile,
-                'seed': self.seed}
+                'seed': self.seed, 'em': fields(self.em)}
 
     @classmethod
     def from_dict(cls, data: dict) -> Recipe:
@@ -363,7 +418,7 @@ class Recipe:
                        priors=data.get('priors', 'uniform'),
                        reg_covar=data.get('reg_covar', 1e-6),
                        rejection_quantile=data.get('rejection_quantile'),
-                       seed=data.get('seed', 0))
+                       seed=data.get('seed', 0), em=EM(**dict(data.get('em') or {})))
         except (KeyError, TypeError) as err:
             raise TrainingError(f'not a recipe ({type(err).__name__}: {err})') from err
 

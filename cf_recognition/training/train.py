@@ -19,15 +19,17 @@ import time
 import numpy as np
 
 from cf_recognition.core.classifier import CFClassifier
-from cf_recognition.core.features import FeatureExtractor
+from cf_recognition.core.features import FEATURE_NAMES, FeatureExtractor
 from cf_recognition.core.fixture import FixturePose
 from cf_recognition.core.model_io import CFModel
+from cf_recognition.core.params import ParamsMixin
 from cf_recognition.core.smoothing import mean_dwell_time_s
-from cf_recognition.errors import DatasetError, TrainingError
+from cf_recognition.errors import DatasetError, NotFittedError, TrainingError
 from cf_recognition.names import OTHER
-from cf_recognition.training.recipe import BIC, DEFAULT, CrossValidation, Fixed, Recipe
+from cf_recognition.training.fit import fit_mixtures
+from cf_recognition.training.recipe import DEFAULT, CrossValidation, Recipe
 
-__all__ = ['train', 'fit_classifier', 'classifier_for', 'fitted_extractor',
+__all__ = ['train', 'fit_classifier', 'RecipeEstimator', 'fitted_extractor',
            'estimate_sample_rate_hz', 'dwell_time_s', 'NOMINAL_SAMPLE_RATE_HZ']
 
 #: the rate a recipe's times (``CrossValidation.guard_s``) are converted with when the data
@@ -75,52 +77,59 @@ def fitted_extractor(dataset, pose_frame: str = 'auto') -> FeatureExtractor:
         FixturePose.from_values(np.concatenate([fp[0], fq[0]])) if single else fixture)
 
 
-def classifier_for(recipe: Recipe, blocks: dict[str, tuple[int, ...]], n_features: int,
-                   sample_rate_hz: float = NOMINAL_SAMPLE_RATE_HZ) -> CFClassifier:
-    """The unfitted classifier that fits as ``recipe`` says, on ``n_features`` features whose
-    blocks (``FeatureExtractor.blocks``) name the wrench and the pose."""
-    sel = recipe.selection
-    settings: dict = {'structure': recipe.structure, 'priors': recipe.priors,
-                      'reg_covar': recipe.reg_covar, 'random_state': recipe.seed,
-                      'rejection_quantile': recipe.rejection_quantile}
-    if isinstance(sel, Fixed):
-        settings.update(n_components=sel.n_components, covariance_type=sel.covariance_type)
-    elif isinstance(sel, BIC):
-        settings.update(n_components='auto', selection='bic', covariance_type=sel.covariance_type,
-                        n_components_range=(1, sel.max_components))
-    elif isinstance(sel, CrossValidation):
-        types = sel.covariance_types
-        settings.update(n_components='auto', selection='cv',
-                        covariance_type=types[0] if len(types) == 1 else 'full',
-                        n_components_range=(1, sel.max_components),
-                        covariance_candidates=types, reg_covar_candidates=sel.reg_covars,
-                        prior_strength_candidates=sel.prior_strengths,
-                        cv_criterion=sel.criterion, cv_scheme=sel.folds,
-                        cv_blocks=sel.time_blocks, cv_guard=sel.guard_samples(sample_rate_hz))
-    ramp = recipe.step('load_ramp')
-    offset = recipe.step('run_offset')
-    poses = recipe.step('contact_poses')
-    bias = None
-    if offset is not None and any(offset.wrench_std):
-        bias = [0.0] * n_features
-        for column, std in zip(blocks['wrench'], offset.wrench_std):
-            bias[column] = float(std)
-    settings.update(load_ramp=0.0 if ramp is None else ramp.share, bias_std=bias,
-                    contact_pose_spread=0.0 if poses is None else poses.spread)
-    return CFClassifier(**settings)
-
-
 def fit_classifier(X, labels, groups=None, recipe: Recipe = DEFAULT,
                    blocks: dict[str, tuple[int, ...]] | None = None,
                    sample_rate_hz: float = NOMINAL_SAMPLE_RATE_HZ) -> CFClassifier:
     """The classifier of ``recipe`` fitted on features X (n, d) (rows in time order per
     recording), CF ``labels`` (n,) and the recording of each row ``groups`` (n,) (None: one).
-    ``blocks``: the extractor's (default: ``FeatureExtractor().blocks``)."""
+    ``blocks``: the extractor's feature blocks (default: ``FeatureExtractor().blocks``);
+    ``sample_rate_hz``: the samples' rate (the recipe's times in samples)."""
     blocks = FeatureExtractor().blocks if blocks is None else blocks
-    X = np.asarray(X)
-    classifier = classifier_for(recipe, blocks, X.shape[1] if X.ndim == 2 else 0,
-                                sample_rate_hz)
-    return classifier.fit(X, labels, groups=groups)
+    d = np.shape(X)[1] if np.ndim(X) == 2 else 0
+    names = FEATURE_NAMES if d == len(FEATURE_NAMES) else [f'feature {j}' for j in range(d)]
+    guard = (recipe.selection.guard_samples(sample_rate_hz)
+             if isinstance(recipe.selection, CrossValidation) else 0)
+    return fit_mixtures(X, labels, groups, recipe, blocks, names, guard)
+
+
+class RecipeEstimator(ParamsMixin):
+    """A recipe as a scikit-learn-style estimator: ``fit(X, labels, groups)`` fits the
+    classifier (:func:`fit_classifier`, stored as ``classifier_``) and returns self;
+    ``predict``, ``score``, ``log_likelihoods``, ``log_posterior``, ``labels_`` and
+    ``n_features_in_`` are the fitted classifier's. ``get_params``/``set_params`` come from
+    the constructor, so ``sklearn.base.clone`` and ``GridSearchCV`` over recipes work."""
+
+    _estimator_type = 'classifier'
+
+    def __init__(self, recipe: Recipe = DEFAULT,
+                 sample_rate_hz: float = NOMINAL_SAMPLE_RATE_HZ) -> None:
+        self.recipe = recipe
+        self.sample_rate_hz = sample_rate_hz
+
+    def fit(self, X, labels, groups=None) -> RecipeEstimator:
+        self.classifier_ = fit_classifier(X, labels, groups, self.recipe,
+                                          sample_rate_hz=self.sample_rate_hz)
+        self.labels_ = self.classifier_.labels_
+        self.n_features_in_ = self.classifier_.n_features_in_
+        return self
+
+    def _fitted(self) -> CFClassifier:
+        if not hasattr(self, 'classifier_'):
+            raise NotFittedError("This RecipeEstimator instance is not fitted yet. Call 'fit' "
+                                 'with appropriate arguments before using this estimator.')
+        return self.classifier_
+
+    def predict(self, X) -> np.ndarray:
+        return self._fitted().predict(X)
+
+    def score(self, X, labels) -> float:
+        return self._fitted().score(X, labels)
+
+    def log_likelihoods(self, X) -> np.ndarray:
+        return self._fitted().log_likelihoods(X)
+
+    def log_posterior(self, X) -> np.ndarray:
+        return self._fitted().log_posterior(X)
 
 
 def train(dataset, recipe: Recipe = DEFAULT, metadata: dict | None = None

@@ -1,4 +1,10 @@
-"""Per-CF model selection by cross-validation across demonstrations.
+"""Per-CF model selection by cross-validation across demonstrations: the meta-estimator.
+
+:class:`GroupedSearch` is scikit-learn's ``GridSearchCV`` with grouped folds
+(``LeaveOneGroupOut`` over recordings, and over visits or time blocks within them), run per
+CF: it fits every candidate through a callback (the recipe's augmented and widened fit,
+:class:`cf_recognition.training.fit.Fitter`), scores it on the held-out samples and keeps the
+best; :meth:`GroupedSearch.refit` fits the chosen one on all of a CF's samples.
 
 A model that fits its training samples well is not the model that recognises the next run: a
 mixture of several full-covariance components traces the training path, and the next run's
@@ -18,7 +24,7 @@ samples can be classified by the models of all CFs trained without them: the val
 a CSR, not only a likelihood. Every CF's candidates (number of components, covariance type,
 regularisation: the strength of an inverse-Wishart prior towards the CF's own per-signal
 variances, :mod:`cf_recognition.core.covariance_prior`, and on request a covariance floor
-``reg_covar`` among ``reg_covars``; by default only the base floor, see DEFAULT_REG_COVARS) are
+``reg_covar`` among ``reg_covars``; by default only the base floor: CrossValidation) are
 fitted on each fold's training part and scored on all its held-out samples. The choice is made
 per CF, by
 
@@ -29,8 +35,8 @@ per CF, by
 
 first over the structure (components x covariance type, base regularisation), then over the
 floor and then the prior strength of the chosen structure. Candidates are capped by the
-samples: a mixture needs ``samples_per_parameter`` (20) samples per free parameter, and at
-least one component is always a candidate.
+samples: a mixture needs SAMPLES_PER_PARAMETER samples per free parameter, and at least one
+component is always a candidate.
 """
 from __future__ import annotations
 
@@ -40,33 +46,16 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from cf_recognition.core.decision import decide
+from cf_recognition.core.visits import visits
 from cf_recognition.errors import TrainingError
+from cf_recognition.training.recipe import CRITERIA, FOLD_SCHEMES, CrossValidation
 
-__all__ = ['Candidate', 'FoldPlan', 'CVResult', 'CRITERIA', 'DEFAULT_COVARIANCE_TYPES',
-           'DEFAULT_REG_COVARS', 'FLOOR_CANDIDATES', 'DEFAULT_PRIOR_STRENGTHS',
+__all__ = ['Candidate', 'FoldPlan', 'CVResult', 'GroupedSearch', 'SAMPLES_PER_PARAMETER',
            'component_parameters', 'supported_components', 'make_folds', 'cross_validate']
 
-CRITERIA = ('csr', 'loglik')
-#: covariance types tried per CF by default. GaussianMixture also has 'tied' (the components
-#: of a CF share one covariance) and 'spherical' (one variance per component), which the
-#: selection accepts (covariance_candidates) but does not try by default: they predict the
-#: next run worse (bench/study_generalization.py has a row for them)
-DEFAULT_COVARIANCE_TYPES = ('full', 'diag')
-ALL_COVARIANCE_TYPES = ('full', 'tied', 'diag', 'spherical')
 #: the types the inverse-Wishart prior applies to (core/covariance_prior.py)
 PRIOR_TYPES = ('full', 'diag')
-#: covariance floors the selection can try (standardised units: 1 = the feature's spread over
-#: all training data; ``train --reg-covar auto``)
-FLOOR_CANDIDATES = (1e-6, 1e-3, 1e-2, 1e-1)
-#: the floors tried by default: none beyond the base 1e-6. A floor chosen per CF gives one CF
-#: a broad model beside tight ones, and that CF then takes its neighbours' tails on the next
-#: run; on development runs choosing among FLOOR_CANDIDATES did worse than no floor in 15 of
-#: 16 median and worst figures (README, "How well it works"). The inverse-Wishart prior,
-#: whose strength is chosen, is the regularisation that stays.
-DEFAULT_REG_COVARS = (1e-6,)
-#: inverse-Wishart prior strengths tried, in pseudo-samples per sample of a component
-#: (n_0 = strength * n_cf / n_components; 0 = maximum likelihood)
-DEFAULT_PRIOR_STRENGTHS = (0.0, 0.1, 0.3, 1.0)
 #: samples per free parameter of a component below which more components are not candidates.
 #: Samples at 100 Hz are not independent (the sensor filter and the slow motion make
 #: neighbours near copies), so a count overstates what they support; 20, not the usual 10:
@@ -185,13 +174,6 @@ class JointPlan:
         return plan.training(local)
 
 
-def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
-    """[start, end) of the runs of True in a bool array."""
-    padded = np.concatenate([[False], mask, [False]]).astype(np.int8)
-    edges = np.flatnonzero(np.diff(padded))
-    return list(zip(edges[::2].tolist(), edges[1::2].tolist()))
-
-
 def make_folds(labels: np.ndarray, groups: np.ndarray | None = None, n_blocks: int = 3,
                guard: int = 10, min_block: int = 26, block_len: int = 50,
                scheme: str = 'recordings') -> FoldPlan | JointPlan:
@@ -264,13 +246,15 @@ def _split_parts(mask: np.ndarray, in_group: np.ndarray, n_folds: int, guard: in
     """One recording's share of a CF cut into fold parts: ([(sample indices, fold), ...],
     description), or None when it is visited once and too short to cut."""
     idx_g = np.flatnonzero(in_group)
-    visits = [(idx_g[a], idx_g[b - 1] + 1) for a, b in _runs(mask[idx_g])]
-    if len(visits) >= 2:
+    starts, ends = visits(mask[idx_g])
+    own = [(idx_g[a], idx_g[b - 1] + 1) for a, b in zip(starts.tolist(), ends.tolist())
+           if mask[idx_g[a]]]
+    if len(own) >= 2:
         out = []
-        for v, (a, b) in enumerate(visits):
+        for v, (a, b) in enumerate(own):
             seg = np.arange(a, b)
             out.append((seg[mask[seg]], v % n_folds))
-        return out, f'leave one visit out ({len(visits)} visits)'
+        return out, f'leave one visit out ({len(own)} visits)'
     idx = np.flatnonzero(mask & in_group)
     m = idx.size
     n_sub = max(n_folds, m // max(1, block_len))
@@ -314,11 +298,6 @@ class CVResult:
                 'scores': self.scores, 'cv_s': self.cv_s, 'n_fits': self.n_fits,
                 'cv_csr_by_folds': self.cv_csr_by_folds}
 
-
-#: how folds are cut with several recordings (make_folds)
-FOLD_SCHEMES = ('recordings', 'parts', 'both')
-#: the scheme train and CFClassifier use unless told otherwise
-DEFAULT_FOLD_SCHEME = 'both'
 
 #: fit(Z_cf, candidate, cf_index, n_recordings) -> fitted GaussianMixture (or raises
 #: TrainingError); n_recordings: how many recordings Z_cf's samples come from
@@ -385,8 +364,7 @@ def _evaluate(tables: _Tables, plan: FoldPlan | JointPlan, labels: np.ndarray, c
         for cf in cf_labels:
             ll = tables.ll[f].get((cf, choice[cf]))
             cols.append(np.full(int(held.sum()), -np.inf) if ll is None else ll)
-        scores = np.column_stack(cols) + log_priors
-        pred = np.asarray(cf_labels)[np.argmax(scores, axis=1)]
+        pred = np.asarray(tuple(cf_labels) + ('',))[decide(np.column_stack(cols), log_priors)]
         truth = labels[held]
         ok = pred == truth
         for cf in cf_labels:
@@ -458,18 +436,12 @@ def _choose(tables, plan, labels, cf_labels, log_priors, candidates, start, crit
 
 def cross_validate(Z: np.ndarray, labels: np.ndarray, cf_labels: Sequence[str],
                    log_priors: np.ndarray, plan: FoldPlan | JointPlan, fit: FitFunction,
-                   covariance_types: Sequence[str] = DEFAULT_COVARIANCE_TYPES,
-                   max_components: int = 8, reg_covars: Sequence[float] = DEFAULT_REG_COVARS,
-                   prior_strengths: Sequence[float] = DEFAULT_PRIOR_STRENGTHS,
+                   covariance_types: Sequence[str] = ('full', 'diag'),
+                   max_components: int = 8, reg_covars: Sequence[float] = (1e-6,),
+                   prior_strengths: Sequence[float] = (0.0, 0.1, 0.3, 1.0),
                    base_reg_covar: float = 1e-6, criterion: str = 'csr',
-                   samples_per_parameter: float = SAMPLES_PER_PARAMETER,
-                   fallback: Candidate | None = None,
-                   covariance_types_of: dict[str, Sequence[str]] | None = None
-                   ) -> tuple[CVResult, dict]:
+                   fallback: Candidate | None = None) -> tuple[CVResult, dict]:
     """Choose every CF's model by the held-out folds of ``plan``.
-
-    ``covariance_types_of``: CF -> the covariance types tried for it instead of
-    ``covariance_types`` (the others keep those).
 
     Z : (n, d) standardised features, labels : (n,) str, cf_labels : the CFs (column order),
     log_priors : (n_cf,), fit : fits one candidate on one CF's samples.
@@ -490,10 +462,9 @@ def cross_validate(Z: np.ndarray, labels: np.ndarray, cf_labels: Sequence[str],
             structure[cf] = [fallback]
             continue
         cands = []
-        types = (covariance_types_of or {}).get(cf, covariance_types)
+        types = covariance_types
         for cov in types:
-            k_max = min(max_components, supported_components(n_cf, d, cov,
-                                                             samples_per_parameter))
+            k_max = min(max_components, supported_components(n_cf, d, cov))
             if k_max < max_components:
                 caps.setdefault(cf, {})[cov] = k_max
             # one tied component is one full component, one spherical one a diag model with
@@ -553,3 +524,53 @@ def cross_validate(Z: np.ndarray, labels: np.ndarray, cf_labels: Sequence[str],
         scores=scores, cv_s=time.perf_counter() - t0, n_fits=counter[0],
         cv_csr_by_folds=by_folds)
     return result, caps
+
+
+class GroupedSearch:
+    """Per CF the candidate of best held-out score (the module docstring): a meta-estimator.
+
+    selection : the recipe's CrossValidation; base_reg_covar : the recipe's floor (the
+    candidates' before the floor stage, and the fallback's); guard_samples : samples dropped
+    on each side of a time-block edge.
+
+    After :meth:`fit`: ``selected_`` CF -> Candidate, ``report_`` the JSON-ready record
+    (CVResult.as_dict plus ``caps`` and ``samples_per_parameter``).
+    """
+
+    def __init__(self, selection: CrossValidation, base_reg_covar: float,
+                 guard_samples: int) -> None:
+        self.selection = selection
+        self.base_reg_covar = base_reg_covar
+        self.guard_samples = guard_samples
+        self.fallback = Candidate(1, 'full', base_reg_covar, 0.0)
+
+    def fit(self, Z: np.ndarray, labels: np.ndarray, cf_labels: Sequence[str],
+            log_priors: np.ndarray, groups: np.ndarray | None, fit: FitFunction
+            ) -> GroupedSearch:
+        """Choose on standardised features Z (n, d) with CF ``labels`` (n,) and recording
+        ``groups`` (n,) (None: one); ``fit`` fits one candidate on one CF's samples."""
+        sel = self.selection
+        plan = make_folds(labels, groups, n_blocks=sel.time_blocks, guard=self.guard_samples,
+                          min_block=2 * (Z.shape[1] + 1), scheme=sel.folds)
+        result, caps = cross_validate(
+            Z, labels, cf_labels, log_priors, plan, fit, covariance_types=sel.covariance_types,
+            max_components=sel.max_components, reg_covars=sel.reg_covars,
+            prior_strengths=sel.prior_strengths, base_reg_covar=self.base_reg_covar,
+            criterion=sel.criterion, fallback=self.fallback)
+        self.selected_ = dict(result.selected)
+        self.report_ = {**result.as_dict(), 'caps': caps,
+                        'samples_per_parameter': SAMPLES_PER_PARAMETER}
+        return self
+
+    def refit(self, cf: str, fit: Callable[[Candidate], object]):
+        """The chosen candidate of ``cf`` fitted by ``fit`` on all its samples; when that fails
+        (validated on fewer samples; rare), the fallback, noted in the report."""
+        try:
+            return fit(self.selected_[cf])
+        except TrainingError as err:
+            self.report_['notes'].append(
+                f'CF {cf!r}: the chosen {self.selected_[cf].as_dict()} failed on all its '
+                f'samples ({err}); fallback: 1 full-covariance component')
+            self.selected_[cf] = self.fallback
+            self.report_['selected'][cf] = self.fallback.as_dict()
+            return fit(self.fallback)

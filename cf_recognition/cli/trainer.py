@@ -57,9 +57,7 @@ HELP = 'train the EM-GMM CF classifier from rosbag2 recordings (labels: topic or
 #: suffixes that make a --labels value a segmentation file rather than a topic name
 SEGMENTATION_SUFFIXES = ('.csv', '.txt', '.yaml', '.yml')
 
-#: the recipe constants, for the help texts and the commands that quote them
-__all__ = ['DEFAULT_CONTACT_POSE_SPREAD', 'DEFAULT_LOAD_RAMP', 'DEFAULT_REJECTION_QUANTILE',
-           'DEFAULT_WRENCH_BIAS_STD', 'recipe_from_args', 'run']
+__all__ = ['add_arguments', 'recipe_from_args', 'run']
 
 
 def _components(value: str):

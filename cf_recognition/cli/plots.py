@@ -16,6 +16,7 @@ matplotlib.use('Agg')
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from cf_recognition.core.features import FEATURE_BLOCKS  # noqa: E402
 from cf_recognition.core.visits import visits  # noqa: E402
 
 #: axis labels of the 12 features, in FEATURE_NAMES order
@@ -228,11 +229,12 @@ def figure2_segmentation(path: str | Path, time_s: np.ndarray, features: np.ndar
     order = list(dict.fromkeys([cf for _, _, cf in segments] +
                                ([] if truth is None else [str(v) for v in np.unique(truth)])))
     colours = band_colours(order)
-    position_cm = (features[:, 6:9] - features[0, 6:9]) * 100.0
-    panels = [(features[:, 0:3], '(a) force (N)', ('$F_x$', '$F_y$', '$F_z$')),
-              (features[:, 3:6], '(b) torque (N m)', ('$T_x$', '$T_y$', '$T_z$')),
+    block = {name: features[:, list(columns)] for name, columns in FEATURE_BLOCKS.items()}
+    position_cm = (block['position'] - block['position'][0]) * 100.0
+    panels = [(block['force'], '(a) force (N)', ('$F_x$', '$F_y$', '$F_z$')),
+              (block['torque'], '(b) torque (N m)', ('$T_x$', '$T_y$', '$T_z$')),
               (position_cm, '(c) position - start (cm)', ('$x$', '$y$', '$z$')),
-              (features[:, 9:12], '(d) orientation (deg)', ('$r_x$', '$r_y$', '$r_z$'))]
+              (block['orientation'], '(d) orientation (deg)', ('$r_x$', '$r_y$', '$r_z$'))]
     fig, axes = plt.subplots(4, 1, figsize=(13, 9.5), sharex=True)
     truth_runs = []
     if truth is not None:

@@ -34,8 +34,9 @@ FEATURE_NAMES = ('fx_n', 'fy_n', 'fz_n', 'tx_nm', 'ty_nm', 'tz_nm', 'x_m', 'y_m'
 #: the column indices of each block of FEATURE_NAMES: what the training steps that treat the
 #: wrench or the pose on their own (load ramps, run offset, contact poses) and free space (the
 #: CF of the weakest mean force) address
-FEATURE_BLOCKS: dict[str, tuple[int, ...]] = {'force': (0, 1, 2), 'wrench': tuple(range(6)),
-                                              'pose': tuple(range(6, 12))}
+FEATURE_BLOCKS: dict[str, tuple[int, ...]] = {
+    'force': (0, 1, 2), 'torque': (3, 4, 5), 'position': (6, 7, 8), 'orientation': (9, 10, 11),
+    'wrench': tuple(range(6)), 'pose': tuple(range(6, 12))}
 _RAD_TO_DEG = 180.0 / math.pi
 
 
@@ -183,7 +184,8 @@ class FeatureExtractor:
 
     @property
     def blocks(self) -> dict[str, tuple[int, ...]]:
-        """Block name ('force', 'wrench', 'pose') -> its columns in :attr:`feature_names`."""
+        """Block name ('force', 'torque', 'position', 'orientation', 'wrench', 'pose') -> its
+        columns in :attr:`feature_names`."""
         return FEATURE_BLOCKS
 
     @classmethod

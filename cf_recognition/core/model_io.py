@@ -59,7 +59,7 @@ import numpy as np
 
 from cf_recognition.core.bounded import loads_json, regular_file_size
 from cf_recognition.core.classifier import CFClassifier
-from cf_recognition.core.features import FEATURE_NAMES, FeatureExtractor
+from cf_recognition.core.features import FEATURE_BLOCKS, FEATURE_NAMES, FeatureExtractor
 from cf_recognition.core.fixture import FixturePose
 from cf_recognition.core.mixture.gaussian import COVARIANCE_TYPES, GaussianMixture, covariance_shape
 from cf_recognition.core.schema import Field, Mapping, check, label_field
@@ -450,7 +450,8 @@ def _load_mixture(arrays: dict, prefix: str, d: int, covariance_type: str, cf: s
 def _weakest_mixture_force(labels, mixtures, mean: np.ndarray, scale: np.ndarray) -> str:
     """Free space of a version-1 file, which does not store it: the CF whose mixture has the
     weakest mean force (raw units), the rule version 1's readers applied."""
-    force = [np.linalg.norm((mix.weights_ @ mix.means_)[:3] * scale[:3] + mean[:3])
+    f = list(FEATURE_BLOCKS['force'])
+    force = [np.linalg.norm((mix.weights_ @ mix.means_)[f] * scale[f] + mean[f])
              for mix in mixtures]
     return labels[int(np.argmin(force))]
 

@@ -6,8 +6,8 @@ two test runs on one machine (or two tests in one run) never hear each other.
 
 Tiers (markers registered in setup.cfg): ``ros`` for every test that uses a ROS domain (the
 ``ros_domain_id`` fixture, directly or through ``rclpy_context``), ``sim`` for the modules that
-run the simulator (``SIM_MODULES``). ``make test`` runs them all; ``pytest -m "not ros and not
-sim"`` the fast tier.
+run the simulator (test_sim_*.py and ``SIM_MODULES``). ``make test`` runs them all;
+``pytest -m "not ros and not sim"`` the fast tier.
 """
 from __future__ import annotations
 
@@ -39,17 +39,16 @@ def next_domain_id() -> int:
     return _LO + (_BASE + next(_DOMAINS)) % (_HI - _LO + 1)
 
 
-#: the modules whose tests run the PyBullet simulator
-SIM_MODULES = ('test_demo', 'test_sim_fri_torque', 'test_sim_guidance', 'test_sim_labeller',
-               'test_sim_node', 'test_sim_record', 'test_sim_run', 'test_sim_streams',
-               'test_sim_variation', 'test_ros_native', 'test_colcon_install')
+#: the modules besides test_sim_*.py whose tests run the PyBullet simulator
+SIM_MODULES = ('test_demo', 'test_ros_native', 'test_colcon_install')
 
 
 def pytest_collection_modifyitems(config, items) -> None:
     for item in items:
         if 'ros_domain_id' in getattr(item, 'fixturenames', ()):
             item.add_marker(pytest.mark.ros)
-        if item.module is not None and item.module.__name__ in SIM_MODULES:
+        name = '' if item.module is None else item.module.__name__
+        if name.startswith('test_sim_') or name in SIM_MODULES:
             item.add_marker(pytest.mark.sim)
 
 

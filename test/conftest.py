@@ -1,7 +1,13 @@
-"""Shared test set-up: ROS isolation for node tests, and deterministic BLAS.
+"""Shared test set-up: ROS isolation for node tests, deterministic BLAS, the slow tiers'
+markers, and the fixtures several modules use.
 
 Node tests run with DDS discovery kept on this machine and a ROS domain of their own, so
 two test runs on one machine (or two tests in one run) never hear each other.
+
+Tiers (markers registered in setup.cfg): ``ros`` for every test that uses a ROS domain (the
+``ros_domain_id`` fixture, directly or through ``rclpy_context``), ``sim`` for the modules that
+run the simulator (test_sim_*.py and ``SIM_MODULES``). ``make test`` runs them all;
+``pytest -m "not ros and not sim"`` the fast tier.
 """
 from __future__ import annotations
 
@@ -33,6 +39,19 @@ def next_domain_id() -> int:
     return _LO + (_BASE + next(_DOMAINS)) % (_HI - _LO + 1)
 
 
+#: the modules besides test_sim_*.py whose tests run the PyBullet simulator
+SIM_MODULES = ('test_demo', 'test_ros_native', 'test_colcon_install')
+
+
+def pytest_collection_modifyitems(config, items) -> None:
+    for item in items:
+        if 'ros_domain_id' in getattr(item, 'fixturenames', ()):
+            item.add_marker(pytest.mark.ros)
+        name = '' if item.module is None else item.module.__name__
+        if name.startswith('test_sim_') or name in SIM_MODULES:
+            item.add_marker(pytest.mark.sim)
+
+
 @pytest.fixture
 def ros_domain_id(monkeypatch) -> int:
     """A ROS domain id no other test of this run uses, also exported for subprocesses."""
@@ -51,3 +70,13 @@ def rclpy_context(ros_domain_id):
         yield context
     finally:
         rclpy.try_shutdown(context=context)
+
+
+@pytest.fixture(scope='session')
+def bag(tmp_path_factory):
+    """One small training bag of three CFs (free space between two contacts) for the tests of
+    ``train``'s options: fs v-f fs f-f fs, a synthetic recording (``test_dataset``)."""
+    from test_dataset import synthetic_samples, write_bag
+    segments = (('fs', 120), ('v-f', 150), ('fs', 120), ('f-f', 150), ('fs', 120))
+    return write_bag(tmp_path_factory.mktemp('training_bags') / 'train',
+                     synthetic_samples(segments, seed=47))

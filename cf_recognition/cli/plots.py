@@ -16,6 +16,8 @@ matplotlib.use('Agg')
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from cf_recognition.core.features import FEATURE_BLOCKS  # noqa: E402
+from cf_recognition.core.visits import visits  # noqa: E402
 from cf_recognition.io.outputs import save_figure  # noqa: E402
 
 #: axis labels of the 12 features, in FEATURE_NAMES order
@@ -232,17 +234,16 @@ def figure2_segmentation(path: str | Path, time_s: np.ndarray, features: np.ndar
     order = list(dict.fromkeys([cf for _, _, cf in segments] +
                                ([] if truth is None else [str(v) for v in np.unique(truth)])))
     colours = band_colours(order)
-    position_cm = (features[:, 6:9] - features[0, 6:9]) * 100.0
-    panels = [(features[:, 0:3], '(a) force (N)', ('$F_x$', '$F_y$', '$F_z$')),
-              (features[:, 3:6], '(b) torque (N m)', ('$T_x$', '$T_y$', '$T_z$')),
+    block = {name: features[:, list(columns)] for name, columns in FEATURE_BLOCKS.items()}
+    position_cm = (block['position'] - block['position'][0]) * 100.0
+    panels = [(block['force'], '(a) force (N)', ('$F_x$', '$F_y$', '$F_z$')),
+              (block['torque'], '(b) torque (N m)', ('$T_x$', '$T_y$', '$T_z$')),
               (position_cm, '(c) position - start (cm)', ('$x$', '$y$', '$z$')),
-              (features[:, 9:12], '(d) orientation (deg)', ('$r_x$', '$r_y$', '$r_z$'))]
+              (block['orientation'], '(d) orientation (deg)', ('$r_x$', '$r_y$', '$r_z$'))]
     fig, axes = plt.subplots(4, 1, figsize=(13, 9.5), sharex=True)
     truth_runs = []
     if truth is not None:
-        change = np.flatnonzero(truth[1:] != truth[:-1]) + 1
-        starts = np.concatenate([[0], change])
-        ends = np.concatenate([change, [truth.size]])
+        starts, ends = visits(truth)
         truth_runs = [(time_s[s], time_s[e - 1], str(truth[s])) for s, e in zip(starts, ends)]
     for ax, (values, ylabel, names) in zip(axes, panels):
         for start, stop, cf in segments:

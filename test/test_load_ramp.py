@@ -202,4 +202,4 @@ def test_train_prints_the_share_its_bags_show(tmp_path, capsys, bag):
     measured = json.loads(out)['load_ramp_measured']
     assert measured is not None and 0.0 <= measured < 1.0
     assert f'in these bags {100 * measured:.1f} % of the samples of contacts next to free ' \
-        'space lie below 90 % of their held load' in err
+        'space lie below 0.9 of their held load' in err

@@ -581,7 +581,7 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
     ramps = measured_load_ramp_share(dataset.wrench[:, :3], dataset.labels, dataset.source)
     seen = ('no contact in these bags starts or ends in free space' if ramps is None else
             f'in these bags {100 * ramps:.1f} % of the samples of contacts next to free space '
-            'lie below 90 % of their held load')
+            'lie below 0.9 of their held load')
     if ramp is not None and ramp.share:
         print(f'contact CFs fitted with {ramp.share:g} times their samples as load-ramp '
               f'copies (--load-ramp; 0: none); {seen}', file=out)

@@ -55,7 +55,7 @@ DEFAULT_REJECTION_QUANTILE = 0.001
 #: "Run-to-run wrench bias").
 DEFAULT_WRENCH_BIAS_STD = (0.87, 0.87, 0.87, 0.40, 0.40, 0.40)
 #: Share of load-ramp copies added to each contact CF's samples (:class:`LoadRamp`): the share
-#: of a contact's samples that lie below 90 % of its held load where it starts or ends in free
+#: of a contact's samples that lie below 0.9 of its held load where it starts or ends in free
 #: space, counted on simulated programmed runs (docs/architecture.md, "Load ramps").
 DEFAULT_LOAD_RAMP = 0.1
 #: How far beyond its demonstrated poses a contact is expected (:class:`ContactPoses`;

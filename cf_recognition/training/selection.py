@@ -58,9 +58,8 @@ __all__ = ['Candidate', 'FoldPlan', 'CVResult', 'GroupedSearch', 'SAMPLES_PER_PA
 PRIOR_TYPES = ('full', 'diag')
 #: samples per free parameter of a component below which more components are not candidates.
 #: Samples at 100 Hz are not independent (the sensor filter and the slow motion make
-#: neighbours near copies), so a count overstates what they support; 20, not the usual 10:
-#: on development runs (seeds 101-128, 801-828) it raised the one-demonstration worst CSR
-#: by 0.1-0.8 points and left the medians within 0.07 (README, "How well it works")
+#: neighbours near copies), so a count overstates what they support: twice the usual 10
+#: (docs/training.md, "Model selection by cross-validation")
 SAMPLES_PER_PARAMETER = 20.0
 
 

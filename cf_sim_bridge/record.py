@@ -4,6 +4,16 @@
 
     cf-recognition simulate ... [--fri-model torque|ideal] [--motion programmed|guided]
 
+    cf-recognition simulate ... --program-seed N [--program-force-scale LO,HI]
+        [--program-gap-scale LO,HI] [--program-tilt-deg D] [--program-shuffle]
+
+``--program-seed`` runs another program of the same CFs (:mod:`cf_sim_bridge.programs`): the
+task's press forces, gaps and tilts (about the axes each CF allows) drawn anew within the
+task file's ``program:`` ranges or the options, the independent visits optionally reordered;
+``--seed`` still draws the run (physics, sensor) of that program. The run is checked: the CF
+sequence its labels give must be the program's, else the run fails naming the first waypoint
+that did not hold its CF (the bag is kept for a look).
+
 The bag holds ``/fri/wrench`` (geometry_msgs/WrenchStamped, frame ``tool``: the FRI's estimate),
 ``/fri/pose`` (geometry_msgs/PoseStamped, frame ``base``), ``/sim/contact_formation``
 (std_msgs/String) and ``/sim/true_wrench`` (WrenchStamped, frame ``tool``: the true contact +
@@ -50,6 +60,7 @@ from cf_recognition.io.bagio import (
 )
 from cf_recognition.io.outputs import check_output_path, check_replaceable
 from cf_sim_bridge.fri_torque import FRI_MODELS
+from cf_sim_bridge.programs import draw_program, labelled_sequence
 from cf_sim_bridge.sim import LwrCornerSim
 from cf_sim_bridge.streams import STAMP_STREAM, StreamSettings, StreamTiming, control_hz
 from cf_sim_bridge.tasks import (
@@ -84,6 +95,11 @@ class RecordStats:
     #: the geometry gave most, samples with that label, samples of the hold)
     mismatches: list[tuple[int, str, str, int, int]] = field(default_factory=list)
     motion: str = DEFAULT_MOTION
+    #: the program draw's report lines (empty for the task's own program)
+    program: list[str] = field(default_factory=list)
+    #: the CF sequence the task (or the drawn program) holds, and the one the labels gave
+    expected_sequence: tuple[str, ...] = ()
+    labelled_sequence: tuple[str, ...] = ()
 
     @property
     def realtime_factor(self) -> float:
@@ -119,11 +135,14 @@ def simulate_to_bag(task, seed: int, out, storage: str = 'mcap', progress: bool 
                     overwrite: bool = False, fri_model: str | None = None,
                     streams: StreamSettings | None = None,
                     max_duration_s: float = MAX_TASK_DURATION_S,
-                    motion: str | None = None) -> RecordStats:
+                    motion: str | None = None, program_seed: int | None = None,
+                    program: dict | None = None) -> RecordStats:
     """Simulate one run of ``task`` with ``seed`` into the rosbag2 directory ``out``;
     ``fri_model`` ('torque', 'ideal') and ``motion`` ('programmed', 'guided') override the
     task's; ``streams``: rates and clocks of
-    wrench and pose (default: the FRI, 100 Hz, one stamp).
+    wrench and pose (default: the FRI, 100 Hz, one stamp). ``program_seed``: run another
+    program of the task's CFs (``programs.draw_program``; ``program`` overrides the task
+    file's ``program:`` ranges).
 
     Checked before the simulation starts: the task (schema, planned duration at most
     ``max_duration_s``) and the output (an existing ``out`` needs ``overwrite`` and must be a
@@ -133,6 +152,10 @@ def simulate_to_bag(task, seed: int, out, storage: str = 'mcap', progress: bool 
     check_output_path(out, [])
     check_replaceable(out, overwrite)
     task = load_task(task, max_duration_s=max_duration_s)
+    program_lines: list[str] = []
+    if program_seed is not None:
+        task, draw = draw_program(task, program_seed, program)
+        program_lines = draw.describe()
     t0 = time.perf_counter()
     labels: list[str] = []
     streams = streams or StreamSettings()
@@ -187,7 +210,9 @@ def simulate_to_bag(task, seed: int, out, storage: str = 'mcap', progress: bool 
                             st.max_true_force_n, sim.fri_model, st.dropped_wrench_samples,
                             dict(st.label_counts),
                             [(k, len(list(g))) for k, g in itertools.groupby(labels)],
-                            _mismatches(sim.plan.segments, held), sim.task.motion)
+                            _mismatches(sim.plan.segments, held), sim.task.motion,
+                            program_lines, task.sequence)
+    stats.labelled_sequence = labelled_sequence(stats.label_runs)
     return stats
 
 
@@ -236,6 +261,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "paper's runs) or 'guided' (an operator demonstrates it by hand: "
                              "between-run changes and a wandering hand); default: the task's "
                              '(programmed unless it says otherwise)')
+    program = parser.add_argument_group(
+        'another program of the same CFs (default: the task as written; see '
+        'cf_sim_bridge/programs.py)')
+    program.add_argument('--program-seed', type=nonnegative_int, default=None, metavar='N',
+                         help="draw another program of the task's CFs from N: press forces, "
+                              'gaps and tilts (about the axes each CF allows) within the ranges '
+                              "below or the task file's program: mapping")
+    program.add_argument('--program-force-scale', type=_range, default=None, metavar='LO,HI',
+                         help='factor range on every press force (default 0.7,1.3)')
+    program.add_argument('--program-gap-scale', type=_range, default=None, metavar='LO,HI',
+                         help='factor range on every gap (default 0.8,1.25)')
+    program.add_argument('--program-tilt-deg', type=float, default=None, metavar='D',
+                         help='+- D deg about each axis a CF allows (default 5)')
+    program.add_argument('--program-shuffle', action='store_true', default=None,
+                         help='reorder the independent visits (free space to free space)')
     parser.add_argument('--overwrite', action='store_true', help='replace an existing bag')
     parser.add_argument('--no-progress', action='store_true', help='no progress bar on stderr')
     streams = parser.add_argument_group('sensor streams (default: the FRI, 100 Hz, one stamp)')
@@ -253,6 +293,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         f'draw; default {MAX_TASK_DURATION_S:g} s): raise it for a long task')
 
 
+def _range(text: str) -> list[float]:
+    """'LO,HI' -> [lo, hi] (checked further by the program's schema)."""
+    try:
+        lo, hi = (float(v) for v in text.split(','))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'expected LO,HI (two numbers), got {text!r}') from None
+    return [lo, hi]
+
+
+def program_overrides(args: argparse.Namespace) -> dict:
+    """simulate's --program-* options as overrides of the task file's ``program:``."""
+    return {'force_scale': args.program_force_scale, 'gap_scale': args.program_gap_scale,
+            'tilt_deg': args.program_tilt_deg, 'shuffle': args.program_shuffle}
+
+
 def run(args: argparse.Namespace) -> int:
     streams = StreamSettings(args.wrench_rate_hz, args.pose_rate_hz, args.independent_stamps,
                              args.wrench_stamp_offset_s, args.pose_stamp_offset_s,
@@ -264,7 +319,10 @@ def run(args: argparse.Namespace) -> int:
     stats = simulate_to_bag(args.task, args.seed, args.out, storage=args.storage,
                             progress=not args.no_progress, overwrite=args.overwrite,
                             fri_model=args.fri_model, streams=streams,
-                            max_duration_s=args.max_duration_s, motion=args.motion)
+                            max_duration_s=args.max_duration_s, motion=args.motion,
+                            program_seed=args.program_seed, program=program_overrides(args))
+    for line in stats.program:
+        print(line)
     runs = ' '.join(f'{label}:{n}' for label, n in stats.label_runs)
     print(f'wrote {stats.path}: task {stats.task}, seed {stats.seed}, {stats.samples} samples, '
           f'{stats.sim_s:.1f} s simulated in {stats.wall_s:.1f} s '
@@ -280,4 +338,14 @@ def run(args: argparse.Namespace) -> int:
         print(f'warning: waypoint {index} of the task expects cf {expected}, but its geometry '
               f'gave {label} in {n} of its {total} hold samples (the labels follow the '
               'geometry): check its gap_m/press_n/tilt_deg', file=sys.stderr)
+    if stats.labelled_sequence != stats.expected_sequence:
+        where = (f'; first waypoint off: {stats.mismatches[0][0]}' if stats.mismatches else '')
+        what = 'error' if stats.program else 'warning'
+        print(f'{what}: the run\'s labels give the CF sequence '
+              f'{" ".join(stats.labelled_sequence)}, not the '
+              f'{"program" if stats.program else "task"}\'s {" ".join(stats.expected_sequence)}'
+              f'{where}: it is no valid run of its CFs (the bag {stats.path} is kept)',
+              file=sys.stderr)
+        if stats.program:
+            return 1
     return 0

@@ -8,6 +8,10 @@ A task file (``cf_sim_bridge/tasks/A.yaml`` is a full example)::
     variation:                 # optional; overrides the motion's defaults (MOTIONS)
       force_scale: [0.9, 1.1]
       ...
+    program:                   # optional: the ranges of another program of the same CFs,
+      force_scale: [0.7, 1.3]  # drawn only for a program seed (simulate --program-seed;
+      tilt_deg: 5.0            # cf_sim_bridge.programs, PROGRAM_DEFAULTS)
+      shuffle: true
     waypoints:                 # the first one is the start pose (its move_s is ignored)
       - cf: fs                 # CF expected while holding (checks only; labels come from geometry)
         gap_m: {floor: 0.06, wall_x: 0.09, wall_y: 0.09}   # clearance of the cube from a plane
@@ -101,6 +105,7 @@ from cf_recognition.core.schema import Field, Mapping, check, label_field
 from cf_recognition.errors import CFRecognitionError
 from cf_recognition.io import safe_yaml
 from cf_sim_bridge.fri_torque import FRI_MODELS, parse_fri
+from cf_sim_bridge.labeller import VERTEX_TOLERANCE_M
 from cf_sim_bridge.scene import PLANE_NAMES, PLANE_NORMALS, quaternion_from_matrix
 
 
@@ -217,6 +222,45 @@ MAX_PRESS_N = 1000.0
 MAX_WANDER_TERMS = 50
 
 
+#: the family's ranges when a task file's ``program:`` does not name them
+PROGRAM_DEFAULTS: dict[str, object] = {
+    'force_scale': [0.7, 1.3],      # factor on each named press force, per waypoint and plane
+    'gap_scale': [0.8, 1.25],       # factor on each named gap, per waypoint and plane
+    'tilt_deg': 5.0,                # +- per axis the CF allows, per named tilt
+    'shuffle': False,               # the order of the independent visits
+    # a contact's nearest vertex that must not touch stays this far above its plane: three
+    # times the labeller's tolerance, so the compliance of a loaded contact cannot lift it in
+    'min_margin_m': 3.0 * VERTEX_TOLERANCE_M,
+    'max_redraws': 50,              # tilt draws per named tilt before the draw is refused
+}
+
+_PROGRAM_RANGE = Field('list', length=2, items=Field('number', above=0.0))
+#: a task file's ``program:`` mapping
+PROGRAM_SCHEMA = Mapping({
+    'force_scale': _PROGRAM_RANGE,
+    'gap_scale': _PROGRAM_RANGE,
+    'tilt_deg': Field('number', low=0.0, high=45.0),
+    'shuffle': Field('bool'),
+    'min_margin_m': Field('number', low=0.0, high=0.05),
+    'max_redraws': Field('int', low=0, high=10_000),
+})
+
+
+def program_settings(task: Task, overrides: dict | None = None, source: str = 'program'
+                     ) -> dict[str, object]:
+    """The family's settings: PROGRAM_DEFAULTS, the task's ``program:``, then ``overrides``
+    (e.g. simulate's options; None values ignored), checked."""
+    given = {k: v for k, v in (overrides or {}).items() if v is not None}
+    settings = check({**PROGRAM_DEFAULTS, **task.program, **given}, PROGRAM_SCHEMA, '',
+                     TaskError, where=source)
+    for key in ('force_scale', 'gap_scale'):
+        lo, hi = settings[key]
+        if lo > hi:
+            raise TaskError(f'{source}: program {key} must be a range [lo, hi] with 0 < lo <= '
+                            f'hi, got {[lo, hi]}')
+    return settings
+
+
 def _plane_field(high: float) -> Field:
     return Field('mapping', key_choices=PLANE_NAMES, values=Field('number', low=0.0, high=high))
 
@@ -262,6 +306,9 @@ TASK_SCHEMA = Mapping({
     # the FRI wrench model and its settings (cf_sim_bridge.fri_torque.parse_fri checks 'fri')
     'fri_model': Field('str', choices=FRI_MODELS),
     'fri': Field('any'),
+    # the ranges of another program of the same CFs (cf_sim_bridge.programs; drawn only for a
+    # program seed, simulate --program-seed)
+    'program': Field('mapping', nullable=True, keys=PROGRAM_SCHEMA),
     'waypoints': Field('list', min_len=1, max_len=10_000,
                        items=Field('mapping', keys=WAYPOINT_SCHEMA)),
 }, required=('waypoints',))
@@ -299,6 +346,8 @@ class Task:
     #: 'programmed' (the robot runs the script; only physics and hardware vary) or 'guided'
     #: (an operator demonstrates it: the between-run changes and the wander of GUIDED_VARIATION)
     motion: str = DEFAULT_MOTION
+    #: the task file's ``program:`` ranges (see PROGRAM_DEFAULTS and cf_sim_bridge.programs)
+    program: dict = field(default_factory=dict)
 
     def variation_settings(self) -> dict[str, object]:
         """Every variation key: the motion's defaults, overridden by the task's ``variation``."""
@@ -377,7 +426,8 @@ def parse_task(data: object, source: str = 'task',
         raise TaskError(str(err)) from err
     task = Task(str(data.get('name', source)), str(data.get('description', '')),
                 tuple(waypoints), dict(variation), offset, yaw, fri_model, fri,
-                str(data.get('motion', DEFAULT_MOTION)))
+                str(data.get('motion', DEFAULT_MOTION)), dict(data.get('program') or {}))
+    program_settings(task, source=source)
     longest = longest_duration_s(task)
     if longest > max_duration_s:
         raise TaskError(f'{source}: the task may last {longest:.0f} s (every move and hold at '

@@ -6,7 +6,9 @@
 # default): the script as written, with the robot's repeatability, the surfaces' friction and
 # the FRI's sensor errors varying. "motion: guided" (or simulate --motion guided) makes it an
 # operator's hand-guided demonstration instead; see cf_sim_bridge/tasks.py, MOTIONS. A
-# "variation:" mapping here would override either's defaults.
+# "variation:" mapping here would override either's defaults. simulate --program-seed N runs
+# another program of the same CFs instead (forces, gaps and tilts drawn anew within a
+# "program:" mapping's ranges, or the defaults of cf_sim_bridge/tasks.py, PROGRAM_DEFAULTS).
 name: A
 description: fs v-f fs e-f fs ef-2f f-f 2f-2f 3f-3f f-f fs (train on one run, test on another)
 waypoints:

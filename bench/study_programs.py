@@ -1,0 +1,290 @@
+#!/usr/bin/env python3
+"""Does a model of one program recognise the same CFs in another program? Simulated runs.
+
+Train on 1 and 3 runs of task A's own program, test on runs of other programs of the same CFs
+(``cf-recognition simulate --program-seed P --program-shuffle``: press forces x0.7-1.3, gaps
+x0.8-1.25, tilts +-5 deg about the axes each CF allows, the independent visits reordered;
+``cf_sim_bridge/programs.py``), on repeats of task A's program and on task B. Per method,
+demonstrations and test set: CSR median / worst over the runs, the worst per-CF CSR of any
+run, the largest share of a contact CF's samples read as free space in any run; per CF the
+median / worst over the program runs; the training time.
+
+    nice .venv/bin/python bench/study_programs.py [--cache DIR] [--draws 16]
+        [--set dev|held-out] [--methods default,paper,...] [--json FILE] [--docs]
+
+Methods: ``default`` (``cf-recognition train``), ``paper`` (``--preset paper``), ``SGB``
+(``core.baselines.SGB`` on the paper's features), ``geometry`` (the contact-geometry
+features of ``core.contact_geometry`` with the EM-GMM classifier and force-scale copies),
+``geometry-plain`` (without the copies). Nothing is chosen on the held-out draws: they are
+for the final figures only.
+
+Seeds (none used elsewhere in the repository): training runs A 3001 (1 demo), 3001-3003 (3
+demos); repeats A 3011-3018; task B 3021-3028; development programs: program seeds 1.. with
+run seed 4000 + program seed; held-out programs: program seeds 501.. with run seed 4500 +
+program seed. Bags are cached in ``--cache`` (default /tmp/cf_programs_bags), never the
+repository.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+OTHER = 'other'
+ROOT = Path(__file__).resolve().parent.parent
+CLI = str(Path(sys.executable).parent / 'cf-recognition')
+TRAIN = (3001, 3002, 3003)
+REPEATS = tuple(range(3011, 3019))
+TASK_B = tuple(range(3021, 3029))
+SETS = {'dev': (1, 4000), 'held-out': (501, 4500)}
+#: the pose's resolution at the object (encoder steps of 0.01 deg over the arm's 0.8-m reach)
+RESOLUTION_M = 1.0e-4
+METHODS = ('default', 'paper', 'SGB', 'geometry', 'geometry-plain')
+
+
+def _simulate(spec: tuple, bag: Path) -> tuple[float, str]:
+    task, program, seed = spec
+    cmd = ['nice', CLI, 'simulate', '--task', task, '--seed', str(seed), '--out', str(bag),
+           '--overwrite', '--no-progress']
+    if program is not None:
+        cmd += ['--program-seed', str(program), '--program-shuffle']
+    t0 = time.perf_counter()
+    run = subprocess.run(cmd, capture_output=True, text=True)
+    if run.returncode != 0:
+        raise RuntimeError(f'{" ".join(cmd)} failed:\n{run.stderr[-2000:]}')
+    Path(str(bag) + '.done').write_text(run.stdout)
+    return time.perf_counter() - t0, run.stdout
+
+
+def ensure_bags(specs: list[tuple], cache: Path) -> dict:
+    """Bag per (task, program seed or None, run seed), simulating the missing ones (two at a
+    time)."""
+    cache.mkdir(parents=True, exist_ok=True)
+    paths = {s: cache / (f'{s[0]}_own_s{s[2]}' if s[1] is None else f'{s[0]}_p{s[1]}_s{s[2]}')
+             for s in specs}
+    todo = [s for s in specs if not Path(str(paths[s]) + '.done').exists()]
+    with ThreadPoolExecutor(max_workers=min(2, os.cpu_count() or 1)) as pool:
+        for s, (dt, _) in zip(todo, pool.map(lambda s: _simulate(s, paths[s]), todo)):
+            print(f'  simulated {s} in {dt:.1f} s', file=sys.stderr)
+    return paths
+
+
+# -- scoring --------------------------------------------------------------------------------
+
+def scores(truth: np.ndarray, predicted: np.ndarray, labels) -> dict:
+    """CSR over the samples of the model's CFs (transitions left out), per CF, and per contact
+    CF the share of its samples read as free space."""
+    known = np.isin(truth, list(labels)) & (truth != OTHER)
+    t, p = truth[known], predicted[known]
+    per_cf = {cf: float(np.mean(p[t == cf] == cf)) for cf in labels if (t == cf).any()}
+    as_fs = {cf: float(np.mean(p[t == cf] == 'fs')) for cf in labels
+             if cf != 'fs' and (t == cf).any()}
+    return {'csr': float(np.mean(t == p)), 'per_cf': per_cf, 'as_fs': as_fs,
+            'n': int(known.sum())}
+
+
+# -- methods through the CLI (the recipe as train builds it) ----------------------------------
+
+def cli_method(extra: list[str], train_bags, test_bags, workdir: Path) -> tuple[list, float]:
+    """Train with ``cf-recognition train`` (+ extra options), evaluate every test bag with
+    ``cf-recognition evaluate --predictions``; per test bag (truth, predicted), train time."""
+    model = workdir / 'model.npz'
+    t0 = time.perf_counter()
+    run = subprocess.run([CLI, 'train', *map(str, train_bags), '--out', str(model),
+                          '--json', *extra], capture_output=True, text=True)
+    train_s = time.perf_counter() - t0
+    if run.returncode != 0:
+        raise RuntimeError(f'train {extra} failed: {run.stderr[-2000:]}')
+    report = json.loads(run.stdout.strip().splitlines()[-1])
+    out = []
+    for bag in test_bags:
+        csv = workdir / 'pred.csv'
+        ev = subprocess.run([CLI, 'evaluate', str(model), str(bag), '--json', '--predictions',
+                             str(csv)], capture_output=True, text=True)
+        if ev.returncode != 0:
+            raise RuntimeError(f'evaluate failed: {ev.stderr[-2000:]}')
+        rows = np.loadtxt(csv, delimiter=',', dtype=str, skiprows=1, ndmin=2)
+        result = json.loads(ev.stdout.strip().splitlines()[-1])
+        out.append((rows[:, 1], rows[:, 2], tuple(result['labels'])))
+    return out, report.get('train_s', train_s)
+
+
+# -- methods through the API ----------------------------------------------------------------
+
+def geometry_features(ds, feats):
+    fp, fq = ds.fixture_poses() if hasattr(ds, 'fixture_poses') else (
+        ds.fixture_position, ds.fixture_quaternion)
+    return feats.transform(ds.wrench, ds.position, ds.quaternion, fp, fq)
+
+
+def force_copies(X, labels, groups, feats, share: float, scale, ramp_share: float, seed: int):
+    """Copies of contact samples with their normal forces times s ~ U(scale) (another program
+    presses harder or softer) and, ramp_share of them, times s ~ U(0, 1) (the load ramps);
+    free space (the CF of the weakest mean force) gets none."""
+    rng = np.random.default_rng(seed)
+    force_cols = [i for i, n in enumerate(feats.feature_names) if n.endswith('_force_n')]
+    cfs = list(dict.fromkeys(labels))
+    weakest = min(cfs, key=lambda c: np.abs(X[labels == c][:, force_cols]).sum(axis=1).mean())
+    xs, ls, gs = [X], [labels], [groups]
+    for cf in cfs:
+        if cf == weakest or cf == OTHER:
+            continue
+        idx = np.flatnonzero(labels == cf)
+        for n, (lo, hi) in ((int(round(share * idx.size)), scale),
+                            (int(round(ramp_share * idx.size)), (0.0, 1.0))):
+            pick = rng.choice(idx, n)
+            c = X[pick].copy()
+            c[:, force_cols] *= rng.uniform(lo, hi, (n, 1))
+            xs.append(c)
+            ls.append(labels[pick])
+            gs.append(groups[pick])
+    return np.vstack(xs), np.concatenate(ls), np.concatenate(gs)
+
+
+def geometry_method(train, tests, copies: bool) -> tuple[list, float]:
+    from cf_recognition.core.classifier import CFClassifier
+    from cf_recognition.core.contact_geometry import ContactGeometryFeatures
+    t0 = time.perf_counter()
+    feats = ContactGeometryFeatures()
+    fp, fq = train.fixture_position, train.fixture_quaternion
+    feats.check_fits(train.position, train.quaternion, fp, fq)
+    X = geometry_features(train, feats)
+    keep = train.labels != OTHER
+    X, y, g = X[keep], train.labels[keep], train.source[keep]
+    if copies:
+        X, y, g = force_copies(X, y, g, feats, 1.0, (0.5, 1.5), 0.1, 0)
+    # the distances as a pose measurement resolves them: beyond cap a distance is exactly
+    # "far", which no density can be fitted to
+    dist = [i for i, n in enumerate(feats.feature_names) if n.endswith('_m')]
+    X = X.copy()
+    X[:, dist] += np.random.default_rng(1).normal(0.0, RESOLUTION_M, (X.shape[0], len(dist)))
+    bias = [0.87 if n.endswith('_force_n') else 0.0 for n in feats.feature_names]
+    clf = CFClassifier(n_components='auto', random_state=0, bias_std=bias, cv_guard=10)
+    clf.fit(X, y, groups=g)
+    train_s = time.perf_counter() - t0
+    out = []
+    for ds in tests:
+        ll = clf.log_likelihoods(geometry_features(ds, feats))
+        out.append((ds.labels, np.asarray(clf.labels_)[np.argmax(ll, axis=1)],
+                    tuple(clf.labels_)))
+    return out, train_s
+
+
+def sgb_method(train, tests) -> tuple[list, float]:
+    from cf_recognition.core.baselines import SGB
+    from cf_recognition.core.features import FeatureExtractor
+    t0 = time.perf_counter()
+    fe = FeatureExtractor.fitted(train.quaternion)
+    keep = train.labels != OTHER
+    sgb = SGB().fit(train.features(fe)[keep], train.labels[keep])
+    train_s = time.perf_counter() - t0
+    labels = tuple(sorted(set(train.labels[keep])))
+    return [(ds.labels, np.asarray(sgb.predict(ds.features(fe))), labels) for ds in tests], \
+        train_s
+
+
+# -- the table --------------------------------------------------------------------------------
+
+def summarise(results: dict) -> tuple[list, list, list]:
+    """Rows of the main table and of the per-CF table."""
+    header = ['method', 'demos', 'test', 'runs', 'CSR median %', 'CSR worst %',
+              'worst CF in a run %', 'max contact read as fs %', 'train s']
+    rows, cf_rows = [], []
+    for (method, demos), entry in results.items():
+        for test, runs in entry['tests'].items():
+            csr = [r['csr'] for r in runs]
+            worst_cf = min(min(r['per_cf'].values()) for r in runs)
+            as_fs = max(max(r['as_fs'].values(), default=0.0) for r in runs)
+            rows.append([method, demos, test, len(runs), f'{100 * np.median(csr):.2f}',
+                         f'{100 * min(csr):.2f}', f'{100 * worst_cf:.1f}',
+                         f'{100 * as_fs:.2f}', f'{entry["train_s"]:.2f}'])
+            if test.startswith('programs'):
+                cfs = sorted({cf for r in runs for cf in r['per_cf']})
+                cells = []
+                for cf in cfs:
+                    v = [r['per_cf'][cf] for r in runs if cf in r['per_cf']]
+                    cells.append(f'{cf} {100 * np.median(v):.1f}/{100 * min(v):.1f}')
+                cf_rows.append([method, demos, test, ', '.join(cells)])
+    return header, rows, cf_rows
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    parser.add_argument('--cache', type=Path, default=Path('/tmp/cf_programs_bags'))
+    parser.add_argument('--draws', type=int, default=16, help='program draws (default 16)')
+    parser.add_argument('--set', choices=tuple(SETS), default='dev',
+                        help='development or held-out program draws (default dev)')
+    parser.add_argument('--repeats', type=int, default=4, help='repeats and task B runs')
+    parser.add_argument('--methods', default=','.join(METHODS))
+    parser.add_argument('--json', type=Path, default=None, help='write every figure here')
+    parser.add_argument('--docs', action='store_true',
+                        help='write the table into docs/results.md (bench/results_page.py)')
+    args = parser.parse_args()
+    methods = [m.strip() for m in args.methods.split(',') if m.strip()]
+    unknown = set(methods) - set(METHODS)
+    if unknown:
+        parser.error(f'unknown methods {sorted(unknown)}; choose from {METHODS}')
+
+    from threadpoolctl import threadpool_limits
+
+    from cf_recognition.io.dataset import load_dataset
+
+    first, base = SETS[args.set]
+    programs = [('A', p, base + p) for p in range(first, first + args.draws)]
+    repeats = [('A', None, s) for s in REPEATS[:args.repeats]]
+    task_b = [('B', None, s) for s in TASK_B[:args.repeats]]
+    train_specs = [('A', None, s) for s in TRAIN]
+    paths = ensure_bags(train_specs + programs + repeats + task_b, args.cache)
+    tests = {f'programs ({args.set})': programs, 'repeats': repeats, 'task B': task_b}
+    datasets = {s: load_dataset([str(paths[s])]) for specs in tests.values() for s in specs}
+    results: dict = {}
+    with threadpool_limits(1), tempfile.TemporaryDirectory() as tmp:
+        for demos in (1, 3):
+            bags = [paths[s] for s in train_specs[:demos]]
+            train = load_dataset([str(b) for b in bags])
+            flat = [s for specs in tests.values() for s in specs]
+            for method in methods:
+                t0 = time.perf_counter()
+                if method in ('default', 'paper'):
+                    out, train_s = cli_method([] if method == 'default' else
+                                              ['--preset', 'paper'], bags,
+                                              [paths[s] for s in flat], Path(tmp))
+                elif method == 'SGB':
+                    out, train_s = sgb_method(train, [datasets[s] for s in flat])
+                else:
+                    out, train_s = geometry_method(train, [datasets[s] for s in flat],
+                                                   copies=method == 'geometry')
+                per = dict(zip(flat, (scores(*o) for o in out)))
+                results[(method, demos)] = {
+                    'train_s': train_s,
+                    'tests': {name: [per[s] for s in specs] for name, specs in tests.items()},
+                    'runs': {str(s): per[s] for s in flat}}
+                print(f'  {method}, {demos} demo(s): {time.perf_counter() - t0:.0f} s',
+                      file=sys.stderr)
+    header, rows, cf_rows = summarise(results)
+    from results_page import markdown_table
+    table = markdown_table(header, rows)
+    cf_table = markdown_table(['method', 'demos', 'test', 'per CF median/worst %'], cf_rows)
+    print(table)
+    print(cf_table)
+    if args.json is not None:
+        args.json.write_text(json.dumps({f'{m}|{d}': v for (m, d), v in results.items()},
+                                        indent=1))
+    if args.docs:
+        from results_page import write_section
+        write_section('results', 'study-programs', 'Other programs of the same CFs',
+                      table + '\n' + cf_table)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    sys.exit(main())

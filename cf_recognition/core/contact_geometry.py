@@ -1,0 +1,224 @@
+"""Features that the contact formation fixes and the program does not: the object against the
+stand's planes, from the measured pose, the wrench and the object's stated geometry.
+
+A CF is defined by which features of the object touch which plane (docs/architecture.md; the
+simulator's labeller counts the vertices within a tolerance of each plane in contact). A
+program decides where along each contact's manifold it holds the object: the tilt, the place
+on the plane, the force. The paper's features (wrench and tool pose) see the program; these
+see the contact:
+
+* per plane k of the stand (its normal n_k and a point c_k in the stand's frame), the signed
+  distances of the object's vertices, sorted: d_1 <= d_2 <= ... The features are d_1 (the
+  nearest vertex), d_2 (near too when an edge or a face touches) and d_4 (near too when a
+  face touches), each clipped to [-cap, cap]: within ``cap_m`` of touching a distance is
+  measured, beyond it only "far" is kept, so neither the approach's gaps nor the tilt of a
+  contact (whatever it is beyond cap) enter;
+* per plane, the contact force's component along its normal (N), from the wrench turned into
+  the stand's frame: a plane in contact pushes along its normal, one at a gap does not.
+
+The object's geometry is a stated input (``ObjectGeometry``: a box's sides and the
+tool-to-object transform, as a lab knows its part's CAD), never a label: nothing here reads
+the CF. ``check_fits`` tests it against recordings: in contact no vertex can lie deeper in a
+plane than the contact's compliance allows.
+
+Shapes: wrench (n, 6) in the tool frame (force N, torque N m), position (n, 3) and
+quaternion_xyzw (n, 4) of the tool in the base frame, the stand's pose (c_f (3,) or (n, 3),
+q_f (4,) or (n, 4)) in the base frame.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cf_recognition.errors import FeatureError
+
+__all__ = ['CORNER_PLANES', 'ObjectGeometry', 'ContactGeometryFeatures', 'GeometryError']
+
+#: the stand of the shipped scene: a corner of three orthogonal planes through the stand's
+#: origin, normals (pointing into free space) in the stand's frame: floor, wall_x, wall_y
+CORNER_PLANES = (('floor', (0.0, 0.0, 1.0)), ('wall_x', (-1.0, 0.0, 0.0)),
+                 ('wall_y', (0.0, -1.0, 0.0)))
+#: within this of touching a distance is kept; beyond, only "far" (m)
+DEFAULT_CAP_M = 0.002
+#: deepest a vertex may lie inside a plane in recordings that fit the geometry (m): far
+#: beyond any contact's compliance, well below a wrong side's error
+DEFAULT_FIT_TOLERANCE_M = 0.004
+
+
+class GeometryError(FeatureError):
+    """An object geometry that is invalid or contradicts the recordings."""
+
+
+def _rotations(q: np.ndarray) -> np.ndarray:
+    """Rotation matrices (n, 3, 3) of unit quaternions (n, 4) (x, y, z, w)."""
+    x, y, z, w = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    r = np.empty((q.shape[0], 3, 3))
+    r[:, 0, 0] = 1 - 2 * (y * y + z * z)
+    r[:, 0, 1] = 2 * (x * y - z * w)
+    r[:, 0, 2] = 2 * (x * z + y * w)
+    r[:, 1, 0] = 2 * (x * y + z * w)
+    r[:, 1, 1] = 1 - 2 * (x * x + z * z)
+    r[:, 1, 2] = 2 * (y * z - x * w)
+    r[:, 2, 0] = 2 * (x * z - y * w)
+    r[:, 2, 1] = 2 * (y * z + x * w)
+    r[:, 2, 2] = 1 - 2 * (x * x + y * y)
+    return r
+
+
+@dataclass(frozen=True)
+class ObjectGeometry:
+    """A box held by the tool: its sides (m) and its centre's pose in the tool frame
+    (``tool_to_object_position_m``, ``tool_to_object_quaternion_xyzw``: the box's axes along
+    its faces' normals). The shipped scene's cube: side 0.07, the tool frame at its centre."""
+
+    sides_m: tuple[float, float, float] = (0.07, 0.07, 0.07)
+    tool_to_object_position_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    tool_to_object_quaternion_xyzw: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)
+
+    def __post_init__(self):
+        sides = tuple(float(s) for s in self.sides_m)
+        if len(sides) != 3 or not all(math.isfinite(s) and s > 0 for s in sides):
+            raise GeometryError(f'object sides_m must be three positive lengths (m), got '
+                                f'{self.sides_m!r}')
+        p = tuple(float(v) for v in self.tool_to_object_position_m)
+        q = np.asarray(self.tool_to_object_quaternion_xyzw, dtype=float)
+        if len(p) != 3 or not all(math.isfinite(v) for v in p):
+            raise GeometryError('tool_to_object_position_m must be three finite numbers (m)')
+        if q.shape != (4,) or not np.isfinite(q).all() or abs(np.linalg.norm(q) - 1.0) > 1e-3:
+            raise GeometryError('tool_to_object_quaternion_xyzw must be a unit quaternion '
+                                f'(x, y, z, w), got {self.tool_to_object_quaternion_xyzw!r}')
+        object.__setattr__(self, 'sides_m', sides)
+        object.__setattr__(self, 'tool_to_object_position_m', p)
+        object.__setattr__(self, 'tool_to_object_quaternion_xyzw',
+                           tuple(float(v) for v in q / np.linalg.norm(q)))
+
+    @classmethod
+    def cube(cls, side_m: float, **kwargs) -> ObjectGeometry:
+        return cls((side_m, side_m, side_m), **kwargs)
+
+    def vertices_in_tool(self) -> np.ndarray:
+        """The box's 8 vertices (8, 3) in the tool frame (m)."""
+        signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)],
+                         dtype=float)
+        r = _rotations(np.asarray(self.tool_to_object_quaternion_xyzw)[None, :])[0]
+        return np.asarray(self.tool_to_object_position_m) + (
+            0.5 * signs * np.asarray(self.sides_m)) @ r.T
+
+    def to_dict(self) -> dict:
+        return {'sides_m': list(self.sides_m),
+                'tool_to_object_position_m': list(self.tool_to_object_position_m),
+                'tool_to_object_quaternion_xyzw': list(self.tool_to_object_quaternion_xyzw)}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> ObjectGeometry:
+        try:
+            return cls(tuple(data['sides_m']), tuple(data['tool_to_object_position_m']),
+                       tuple(data['tool_to_object_quaternion_xyzw']))
+        except (KeyError, TypeError, ValueError) as err:
+            raise GeometryError(f'object geometry: {err}') from err
+
+
+@dataclass(frozen=True)
+class ContactGeometryFeatures:
+    """The features of the module docstring: per plane ``<plane>_nearest_m``, ``_second_m``,
+    ``_fourth_m`` and ``_force_n``, planes in ``planes`` order (name, unit normal in the stand's
+    frame; every plane through the stand's origin)."""
+
+    geometry: ObjectGeometry = field(default_factory=ObjectGeometry)
+    planes: tuple = CORNER_PLANES
+    cap_m: float = DEFAULT_CAP_M
+
+    @property
+    def feature_names(self) -> tuple[str, ...]:
+        return tuple(f'{name}_{what}' for name, _ in self.planes
+                     for what in ('nearest_m', 'second_m', 'fourth_m', 'force_n'))
+
+    @property
+    def n_features(self) -> int:
+        return 4 * len(self.planes)
+
+    def _normals(self) -> np.ndarray:
+        return np.array([n for _, n in self.planes], dtype=float)              # (k, 3)
+
+    def vertex_distances(self, position, quaternion_xyzw, fixture_position, fixture_quaternion
+                         ) -> np.ndarray:
+        """Signed distances (n, k, 8) of the object's vertices from each plane (m, positive
+        in free space), sorted along the last axis."""
+        p = np.asarray(position, dtype=float)
+        r_tool = _rotations(np.asarray(quaternion_xyzw, dtype=float))           # (n, 3, 3)
+        c_f, r_f = _fixture(fixture_position, fixture_quaternion, p.shape[0])
+        v_tool = self.geometry.vertices_in_tool()                               # (8, 3)
+        v_base = p[:, None, :] + np.einsum('nij,vj->nvi', r_tool, v_tool)      # (n, 8, 3)
+        # in the stand's frame, then along each plane's normal
+        normals_base = np.einsum('nij,kj->nki', r_f, self._normals())           # (n, k, 3)
+        d = np.einsum('nvi,nki->nkv', v_base - c_f[:, None, :], normals_base)
+        return np.sort(d, axis=2)
+
+    def normal_forces(self, wrench, quaternion_xyzw, fixture_quaternion) -> np.ndarray:
+        """(n, k) the contact force along each plane's normal (N)."""
+        w = np.asarray(wrench, dtype=float)
+        r_tool = _rotations(np.asarray(quaternion_xyzw, dtype=float))
+        f_base = np.einsum('nij,nj->ni', r_tool, w[:, :3])
+        _, r_f = _fixture(np.zeros(3), fixture_quaternion, w.shape[0])
+        normals_base = np.einsum('nij,kj->nki', r_f, self._normals())
+        return np.einsum('ni,nki->nk', f_base, normals_base)
+
+    def transform(self, wrench, position, quaternion_xyzw, fixture_position,
+                  fixture_quaternion) -> np.ndarray:
+        """Features (n, 4 k)."""
+        d = self.vertex_distances(position, quaternion_xyzw, fixture_position,
+                                  fixture_quaternion)
+        near = np.clip(d[:, :, [0, 1, 3]], -self.cap_m, self.cap_m)            # (n, k, 3)
+        force = self.normal_forces(wrench, quaternion_xyzw, fixture_quaternion)
+        out = np.concatenate([near, force[:, :, None]], axis=2)                # (n, k, 4)
+        return out.reshape(out.shape[0], -1)
+
+    def check_fits(self, position, quaternion_xyzw, fixture_position, fixture_quaternion,
+                   tolerance_m: float = DEFAULT_FIT_TOLERANCE_M, where: str = 'recordings'
+                   ) -> None:
+        """Raise GeometryError when a recorded pose puts a vertex deeper than ``tolerance_m``
+        inside a plane (the stated object is larger than the one recorded, or the tool-to-
+        object transform is wrong), or when no recorded pose brings any vertex within the
+        tolerance of any plane (smaller, or off: then no contact is ever seen as one)."""
+        d = self.vertex_distances(position, quaternion_xyzw, fixture_position,
+                                  fixture_quaternion)[:, :, 0]                  # (n, k)
+        deepest = float(d.min())
+        if deepest < -tolerance_m:
+            n, k = np.unravel_index(int(np.argmin(d)), d.shape)
+            raise GeometryError(
+                f'{where}: the stated object (sides {list(self.geometry.sides_m)} m) puts a '
+                f'vertex {1000 * -deepest:.1f} mm inside plane {self.planes[k][0]} at sample '
+                f'{n}: the poses cannot fit it (more than {1000 * tolerance_m:g} mm); check the '
+                'object sides and the tool-to-object transform')
+        if float(np.abs(d).min()) > tolerance_m:
+            raise GeometryError(
+                f'{where}: with the stated object (sides {list(self.geometry.sides_m)} m) no '
+                f'vertex ever comes within {1000 * tolerance_m:g} mm of a plane (closest '
+                f'{1000 * float(np.abs(d).min()):.1f} mm): the poses cannot fit it; check the '
+                'object sides and the tool-to-object transform')
+
+    def to_dict(self) -> dict:
+        return {'kind': 'contact_geometry', 'geometry': self.geometry.to_dict(),
+                'planes': [[name, list(n)] for name, n in self.planes], 'cap_m': self.cap_m}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> ContactGeometryFeatures:
+        try:
+            planes = tuple((str(name), tuple(float(v) for v in n)) for name, n in data['planes'])
+            return cls(ObjectGeometry.from_dict(data['geometry']), planes, float(data['cap_m']))
+        except (KeyError, TypeError, ValueError) as err:
+            raise GeometryError(f'contact geometry features: {err}') from err
+
+
+def _fixture(position, quaternion, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The stand's pose per sample: centres (n, 3) and rotations (n, 3, 3)."""
+    c = np.asarray(position, dtype=float)
+    q = np.asarray(quaternion, dtype=float)
+    c = np.broadcast_to(c.reshape(-1, 3), (n, 3)) if c.size == 3 else c
+    q = np.broadcast_to(q.reshape(-1, 4), (n, 4)) if q.size == 4 else q
+    if c.shape != (n, 3) or q.shape != (n, 4):
+        raise FeatureError(f'fixture pose must be (3,)/(4,) or one per sample ({n}), got '
+                           f'{c.shape} and {q.shape}')
+    return c, _rotations(np.ascontiguousarray(q))

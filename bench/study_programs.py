@@ -19,9 +19,10 @@ features of ``core.contact_geometry`` with the EM-GMM classifier and force-scale
 for the final figures only.
 
 Seeds (none used elsewhere in the repository): training runs A 3001 (1 demo), 3001-3003 (3
-demos); repeats A 3011-3018; task B 3021-3028; development programs: program seeds 1.. with
-run seed 4000 + program seed; held-out programs: program seeds 501.. with run seed 4500 +
-program seed. Bags are cached in ``--cache`` (default /tmp/cf_programs_bags), never the
+demos). Development set: programs of program seeds 1.. with run seed 4000 + program seed,
+repeats A 3011-3018, task B 3021-3028. Held-out set: program seeds 501.. with run seed 4500 +
+program seed, repeats A 3111-3118, task B 3121-3128. Bags are cached in ``--cache``
+(default /tmp/cf_programs_bags), never the
 repository.
 """
 from __future__ import annotations
@@ -39,14 +40,15 @@ from pathlib import Path
 import numpy as np
 
 OTHER = 'other'
+UNKNOWN = 'unknown'
 ROOT = Path(__file__).resolve().parent.parent
 CLI = str(Path(sys.executable).parent / 'cf-recognition')
 TRAIN = (3001, 3002, 3003)
-REPEATS = tuple(range(3011, 3019))
-TASK_B = tuple(range(3021, 3029))
-SETS = {'dev': (1, 4000), 'held-out': (501, 4500)}
-#: the pose's resolution at the object (encoder steps of 0.01 deg over the arm's 0.8-m reach)
-RESOLUTION_M = 1.0e-4
+#: per set: first program seed, run seed base of the programs, repeats of A's own program, task B
+SETS = {'dev': (1, 4000, tuple(range(3011, 3019)), tuple(range(3021, 3029))),
+        'held-out': (501, 4500, tuple(range(3111, 3119)), tuple(range(3121, 3129)))}
+#: the pose's resolution at the object: an encoder step (0.01 deg) over about 0.3 m
+RESOLUTION_M = 5.0e-5
 METHODS = ('default', 'paper', 'SGB', 'geometry', 'geometry-plain')
 
 
@@ -59,8 +61,12 @@ def _simulate(spec: tuple, bag: Path) -> tuple[float, str]:
     t0 = time.perf_counter()
     run = subprocess.run(cmd, capture_output=True, text=True)
     if run.returncode != 0:
-        raise RuntimeError(f'{" ".join(cmd)} failed:\n{run.stderr[-2000:]}')
-    Path(str(bag) + '.done').write_text(run.stdout)
+        if program is None:
+            raise RuntimeError(f'{" ".join(cmd)} failed:\n{run.stderr[-2000:]}')
+        # a draw the simulator refuses: recorded, and left out of the study
+        Path(str(bag) + '.invalid').write_text(run.stderr)
+    else:
+        Path(str(bag) + '.done').write_text(run.stdout)
     return time.perf_counter() - t0, run.stdout
 
 
@@ -70,25 +76,40 @@ def ensure_bags(specs: list[tuple], cache: Path) -> dict:
     cache.mkdir(parents=True, exist_ok=True)
     paths = {s: cache / (f'{s[0]}_own_s{s[2]}' if s[1] is None else f'{s[0]}_p{s[1]}_s{s[2]}')
              for s in specs}
-    todo = [s for s in specs if not Path(str(paths[s]) + '.done').exists()]
+    todo = [s for s in specs if not any(Path(str(paths[s]) + end).exists()
+                                        for end in ('.done', '.invalid'))]
     with ThreadPoolExecutor(max_workers=min(2, os.cpu_count() or 1)) as pool:
         for s, (dt, _) in zip(todo, pool.map(lambda s: _simulate(s, paths[s]), todo)):
             print(f'  simulated {s} in {dt:.1f} s', file=sys.stderr)
-    return paths
+    for s in specs:
+        invalid = Path(str(paths[s]) + '.invalid')
+        if invalid.exists():
+            print(f'  left out {s}: {invalid.read_text().strip().splitlines()[-1]}',
+                  file=sys.stderr)
+    return {s: p for s, p in paths.items() if Path(str(p) + '.done').exists()}
 
 
 # -- scoring --------------------------------------------------------------------------------
 
-def scores(truth: np.ndarray, predicted: np.ndarray, labels) -> dict:
+def scores(truth: np.ndarray, predicted: np.ndarray, labels, rejected=None) -> dict:
     """CSR over the samples of the model's CFs (transitions left out), per CF, and per contact
-    CF the share of its samples read as free space."""
+    CF the share of its samples read as free space; with ``rejected`` (the decisions with
+    --reject-unknown) the CSR with rejection and the share of the wrong samples it turns into
+    unknown."""
     known = np.isin(truth, list(labels)) & (truth != OTHER)
     t, p = truth[known], predicted[known]
     per_cf = {cf: float(np.mean(p[t == cf] == cf)) for cf in labels if (t == cf).any()}
     as_fs = {cf: float(np.mean(p[t == cf] == 'fs')) for cf in labels
              if cf != 'fs' and (t == cf).any()}
-    return {'csr': float(np.mean(t == p)), 'per_cf': per_cf, 'as_fs': as_fs,
-            'n': int(known.sum())}
+    out = {'csr': float(np.mean(t == p)), 'per_cf': per_cf, 'as_fs': as_fs,
+           'n': int(known.sum())}
+    if rejected is not None:
+        r = np.asarray(rejected)[known]
+        wrong = t != p
+        out['csr_rejecting'] = float(np.mean(t == r))
+        out['wrong'] = int(wrong.sum())
+        out['wrong_rejected'] = int((wrong & (r == UNKNOWN)).sum())
+    return out
 
 
 # -- methods through the CLI (the recipe as train builds it) ----------------------------------
@@ -106,14 +127,18 @@ def cli_method(extra: list[str], train_bags, test_bags, workdir: Path) -> tuple[
     report = json.loads(run.stdout.strip().splitlines()[-1])
     out = []
     for bag in test_bags:
-        csv = workdir / 'pred.csv'
-        ev = subprocess.run([CLI, 'evaluate', str(model), str(bag), '--json', '--predictions',
-                             str(csv)], capture_output=True, text=True)
-        if ev.returncode != 0:
-            raise RuntimeError(f'evaluate failed: {ev.stderr[-2000:]}')
-        rows = np.loadtxt(csv, delimiter=',', dtype=str, skiprows=1, ndmin=2)
-        result = json.loads(ev.stdout.strip().splitlines()[-1])
-        out.append((rows[:, 1], rows[:, 2], tuple(result['labels'])))
+        decided = []
+        for reject in ([], ['--reject-unknown']):
+            csv = workdir / 'pred.csv'
+            ev = subprocess.run([CLI, 'evaluate', str(model), str(bag), '--json',
+                                 '--predictions', str(csv), *reject],
+                                capture_output=True, text=True)
+            if ev.returncode != 0:
+                raise RuntimeError(f'evaluate failed: {ev.stderr[-2000:]}')
+            rows = np.loadtxt(csv, delimiter=',', dtype=str, skiprows=1, ndmin=2)
+            result = json.loads(ev.stdout.strip().splitlines()[-1])
+            decided.append(rows[:, 2])
+        out.append((rows[:, 1], decided[0], tuple(result['labels']), decided[1]))
     return out, report.get('train_s', train_s)
 
 
@@ -149,11 +174,13 @@ def force_copies(X, labels, groups, feats, share: float, scale, ramp_share: floa
     return np.vstack(xs), np.concatenate(ls), np.concatenate(gs)
 
 
-def geometry_method(train, tests, copies: bool) -> tuple[list, float]:
+def geometry_method(train, tests, copies: bool, cap_m: float | None = None,
+                    resolution_m: float | None = None) -> tuple[list, float]:
     from cf_recognition.core.classifier import CFClassifier
-    from cf_recognition.core.contact_geometry import ContactGeometryFeatures
+    from cf_recognition.core.contact_geometry import DEFAULT_CAP_M, ContactGeometryFeatures
     t0 = time.perf_counter()
-    feats = ContactGeometryFeatures()
+    feats = ContactGeometryFeatures(cap_m=DEFAULT_CAP_M if cap_m is None else cap_m)
+    resolution = RESOLUTION_M if resolution_m is None else resolution_m
     fp, fq = train.fixture_position, train.fixture_quaternion
     feats.check_fits(train.position, train.quaternion, fp, fq)
     X = geometry_features(train, feats)
@@ -165,16 +192,18 @@ def geometry_method(train, tests, copies: bool) -> tuple[list, float]:
     # "far", which no density can be fitted to
     dist = [i for i, n in enumerate(feats.feature_names) if n.endswith('_m')]
     X = X.copy()
-    X[:, dist] += np.random.default_rng(1).normal(0.0, RESOLUTION_M, (X.shape[0], len(dist)))
+    X[:, dist] += np.random.default_rng(1).normal(0.0, resolution, (X.shape[0], len(dist)))
     bias = [0.87 if n.endswith('_force_n') else 0.0 for n in feats.feature_names]
-    clf = CFClassifier(n_components='auto', random_state=0, bias_std=bias, cv_guard=10)
+    clf = CFClassifier(n_components='auto', random_state=0, bias_std=bias, cv_guard=10,
+                       rejection_quantile=0.001)
     clf.fit(X, y, groups=g)
     train_s = time.perf_counter() - t0
     out = []
     for ds in tests:
         ll = clf.log_likelihoods(geometry_features(ds, feats))
-        out.append((ds.labels, np.asarray(clf.labels_)[np.argmax(ll, axis=1)],
-                    tuple(clf.labels_)))
+        predicted = np.asarray(clf.labels_)[np.argmax(ll, axis=1)]
+        rejected = np.where(clf.is_unknown(ll), UNKNOWN, predicted)
+        out.append((ds.labels, predicted, tuple(clf.labels_), rejected))
     return out, train_s
 
 
@@ -196,16 +225,22 @@ def sgb_method(train, tests) -> tuple[list, float]:
 def summarise(results: dict) -> tuple[list, list, list]:
     """Rows of the main table and of the per-CF table."""
     header = ['method', 'demos', 'test', 'runs', 'CSR median %', 'CSR worst %',
-              'worst CF in a run %', 'max contact read as fs %', 'train s']
+              'worst CF in a run %', 'max contact read as fs %', 'wrong -> unknown %',
+              'CSR median rejecting %', 'train s']
     rows, cf_rows = [], []
     for (method, demos), entry in results.items():
         for test, runs in entry['tests'].items():
             csr = [r['csr'] for r in runs]
             worst_cf = min(min(r['per_cf'].values()) for r in runs)
             as_fs = max(max(r['as_fs'].values(), default=0.0) for r in runs)
+            rej = [r for r in runs if 'wrong' in r]
+            wrong = sum(r['wrong'] for r in rej)
+            to_unknown = (f'{100 * sum(r["wrong_rejected"] for r in rej) / wrong:.1f}'
+                          if rej and wrong else '-')
+            rej_csr = f'{100 * np.median([r["csr_rejecting"] for r in rej]):.2f}' if rej else '-'
             rows.append([method, demos, test, len(runs), f'{100 * np.median(csr):.2f}',
                          f'{100 * min(csr):.2f}', f'{100 * worst_cf:.1f}',
-                         f'{100 * as_fs:.2f}', f'{entry["train_s"]:.2f}'])
+                         f'{100 * as_fs:.2f}', to_unknown, rej_csr, f'{entry["train_s"]:.2f}'])
             if test.startswith('programs'):
                 cfs = sorted({cf for r in runs for cf in r['per_cf']})
                 cells = []
@@ -237,12 +272,13 @@ def main() -> int:
 
     from cf_recognition.io.dataset import load_dataset
 
-    first, base = SETS[args.set]
+    first, base, repeat_seeds, b_seeds = SETS[args.set]
     programs = [('A', p, base + p) for p in range(first, first + args.draws)]
-    repeats = [('A', None, s) for s in REPEATS[:args.repeats]]
-    task_b = [('B', None, s) for s in TASK_B[:args.repeats]]
+    repeats = [('A', None, s) for s in repeat_seeds[:args.repeats]]
+    task_b = [('B', None, s) for s in b_seeds[:args.repeats]]
     train_specs = [('A', None, s) for s in TRAIN]
     paths = ensure_bags(train_specs + programs + repeats + task_b, args.cache)
+    programs = [s for s in programs if s in paths]
     tests = {f'programs ({args.set})': programs, 'repeats': repeats, 'task B': task_b}
     datasets = {s: load_dataset([str(paths[s])]) for specs in tests.values() for s in specs}
     results: dict = {}

@@ -9,8 +9,9 @@ it does not name):
 
 * ``force_scale`` [lo, hi]: every press force the task names, per waypoint and plane, times a
   factor drawn uniformly in the range;
-* ``gap_scale`` [lo, hi]: every gap the task names, per waypoint and plane, times a factor
-  (approaches and hovers from elsewhere);
+* ``gap_scale`` [lo, hi]: every gap the task names times a factor, one per waypoint
+  (approaches and hovers from elsewhere; a hover before pressing two planes at once keeps
+  its two gaps in the task's ratio, so both are still reached together);
 * ``tilt_deg`` t: every tilt the task names turned by uniform +-t deg about each axis the CF
   allows, found from the cube's geometry at the nominal pose of every waypoint the tilt
   carries over to: a rotation about an axis u keeps a pressed plane's contact feature (its
@@ -222,7 +223,8 @@ def draw_program(task: Task, seed: int, overrides: dict | None = None,
     force_factors, gap_factors = [], []
     for i, w in enumerate(waypoints):
         ff = {p: float(rng.uniform(*settings['force_scale'])) for p in w.press_n}
-        gf = {p: float(rng.uniform(*settings['gap_scale'])) for p in w.gap_m}
+        g = float(rng.uniform(*settings['gap_scale']))
+        gf = {p: g for p in w.gap_m}
         force_factors.append(ff)
         gap_factors.append(gf)
         drawn.append(replace(w, press_n={p: f * ff[p] for p, f in w.press_n.items()},
@@ -337,10 +339,35 @@ def labelled_sequence(label_runs, other: str = 'other',
                       min_samples: int = MIN_VISIT_SAMPLES) -> tuple[str, ...]:
     """The CF sequence a run's labels give: runs of (label, samples) in order, transitions
     (``other``) and runs shorter than ``min_samples`` left out, repeats merged."""
-    out: list[str] = []
-    for label, n in label_runs:
+    return tuple(label for label, _ in _visits_of(label_runs, other, min_samples))
+
+
+def _visits_of(label_runs, other: str, min_samples: int) -> list[tuple[str, int]]:
+    """(label, index of its first run) per visit of labelled_sequence."""
+    out: list[tuple[str, int]] = []
+    for i, (label, n) in enumerate(label_runs):
         if label == other or n < min_samples:
             continue
-        if not out or out[-1] != label:
-            out.append(label)
-    return tuple(out)
+        if not out or out[-1][0] != label:
+            out.append((label, i))
+    return out
+
+
+def sequence_problem(label_runs, run_waypoints, expected, other: str = 'other',
+                     min_samples: int = MIN_VISIT_SAMPLES) -> str | None:
+    """None when the labels give the ``expected`` CF sequence, else where they first part:
+    the visit that differs and the waypoint (``run_waypoints``: per label run, the index of
+    the waypoint being moved to or held when it began)."""
+    got = _visits_of(label_runs, other, min_samples)
+    labels = tuple(label for label, _ in got)
+    if labels == tuple(expected):
+        return None
+    k = next((i for i, (a, b) in enumerate(zip(labels, expected)) if a != b),
+             min(len(labels), len(expected)))
+    if k >= len(got):
+        return (f'the labels end after {" ".join(labels)}: {" ".join(expected[k:])} never '
+                'held')
+    label, run = got[k]
+    return (f'{label} for {label_runs[run][1]} samples while moving to or holding waypoint '
+            f'{run_waypoints[run]}, where the program expects {expected[k]} '
+            f'(labels {" ".join(labels)}; program {" ".join(expected)})')

@@ -60,7 +60,7 @@ from cf_recognition.io.bagio import (
 )
 from cf_recognition.io.outputs import check_output_path, check_replaceable
 from cf_sim_bridge.fri_torque import FRI_MODELS
-from cf_sim_bridge.programs import draw_program, labelled_sequence
+from cf_sim_bridge.programs import draw_program, labelled_sequence, sequence_problem
 from cf_sim_bridge.sim import LwrCornerSim
 from cf_sim_bridge.streams import STAMP_STREAM, StreamSettings, StreamTiming, control_hz
 from cf_sim_bridge.tasks import (
@@ -100,6 +100,8 @@ class RecordStats:
     #: the CF sequence the task (or the drawn program) holds, and the one the labels gave
     expected_sequence: tuple[str, ...] = ()
     labelled_sequence: tuple[str, ...] = ()
+    #: None, or where the labelled sequence first departs from the expected one
+    sequence_problem: str | None = None
 
     @property
     def realtime_factor(self) -> float:
@@ -158,6 +160,7 @@ def simulate_to_bag(task, seed: int, out, storage: str = 'mcap', progress: bool 
         program_lines = draw.describe()
     t0 = time.perf_counter()
     labels: list[str] = []
+    sample_waypoints: list[int] = []
     streams = streams or StreamSettings()
     timing = StreamTiming(streams, np.random.default_rng([int(seed), STAMP_STREAM]))
     fri = streams == StreamSettings()
@@ -188,6 +191,7 @@ def simulate_to_bag(task, seed: int, out, storage: str = 'mcap', progress: bool 
                         _write_streams(bag, timing, len(labels), sample)
                     labels.append(sample.contact_formation)
                     seg = sim.plan.setpoint(max(sim.time_s - 1e-9, 0.0))[2]
+                    sample_waypoints.append(waypoint_of[id(seg)])
                     if seg.cf is not None and sim.time_s >= seg.t_reach_s:
                         held.setdefault(waypoint_of[id(seg)], Counter())[
                             sample.contact_formation] += 1
@@ -213,6 +217,9 @@ def simulate_to_bag(task, seed: int, out, storage: str = 'mcap', progress: bool 
                             _mismatches(sim.plan.segments, held), sim.task.motion,
                             program_lines, task.sequence)
     stats.labelled_sequence = labelled_sequence(stats.label_runs)
+    starts = np.cumsum([0] + [n for _, n in stats.label_runs])[:-1]
+    stats.sequence_problem = sequence_problem(
+        stats.label_runs, [sample_waypoints[int(i)] for i in starts], task.sequence)
     return stats
 
 
@@ -338,13 +345,10 @@ def run(args: argparse.Namespace) -> int:
         print(f'warning: waypoint {index} of the task expects cf {expected}, but its geometry '
               f'gave {label} in {n} of its {total} hold samples (the labels follow the '
               'geometry): check its gap_m/press_n/tilt_deg', file=sys.stderr)
-    if stats.labelled_sequence != stats.expected_sequence:
-        where = (f'; first waypoint off: {stats.mismatches[0][0]}' if stats.mismatches else '')
+    if stats.sequence_problem is not None:
         what = 'error' if stats.program else 'warning'
-        print(f'{what}: the run\'s labels give the CF sequence '
-              f'{" ".join(stats.labelled_sequence)}, not the '
-              f'{"program" if stats.program else "task"}\'s {" ".join(stats.expected_sequence)}'
-              f'{where}: it is no valid run of its CFs (the bag {stats.path} is kept)',
+        print(f'{what}: the run is no valid run of the {"program" if stats.program else "task"}'
+              f"'s CFs: {stats.sequence_problem} (the bag {stats.path} is kept)",
               file=sys.stderr)
         if stats.program:
             return 1

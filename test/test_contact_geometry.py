@@ -107,3 +107,20 @@ def test_the_configuration_round_trips_through_a_dict():
     assert ContactGeometryFeatures.from_dict(f.to_dict()) == f
     with pytest.raises(GeometryError):
         ContactGeometryFeatures.from_dict({'planes': []})
+
+
+def test_the_per_sample_path_gives_the_vectorised_features():
+    from cf_recognition.core.contact_geometry import ContactGeometryExtractor
+    from cf_recognition.core.fixture import FixturePose
+    rng = np.random.default_rng(3)
+    n = 50
+    q = rng.normal(size=(n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    p = CORNER + rng.uniform(-0.08, 0.0, (n, 3)) + [0, 0, 0.08]
+    w = rng.normal(0, 5, (n, 6))
+    fixture = FixturePose.from_offset_yaw(tuple(CORNER), (0.01, -0.02, 0.0), 12.0)
+    ex = ContactGeometryExtractor(ContactGeometryFeatures(cap_m=0.05), fixture)
+    batch = ex.transform(w, p, q)
+    one = np.array([ex.transform_one(w[i], p[i], q[i]) for i in range(n)])
+    assert np.allclose(batch, one, atol=1e-12)
+    assert np.abs(batch[:, [0, 4, 8]]).max() < 0.05 + 1e-12

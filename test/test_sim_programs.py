@@ -16,6 +16,7 @@ from cf_sim_bridge.programs import (
     euler_from_matrix,
     labelled_sequence,
     resolved_states,
+    sequence_problem,
     visits,
 )
 from cf_sim_bridge.record import add_arguments, program_overrides
@@ -168,3 +169,14 @@ def test_the_task_file_program_mapping_and_the_options_set_the_ranges():
 def test_labelled_sequence_drops_transitions_and_blips():
     runs = [('fs', 449), ('v-f', 380), ('other', 3), ('fs', 470), ('f-f', 6), ('ef-2f', 396)]
     assert labelled_sequence(runs) == ('fs', 'v-f', 'fs', 'ef-2f')
+
+
+def test_a_sequence_problem_names_the_visit_and_the_waypoint():
+    runs = [('fs', 400), ('f-f', 25), ('ef-2f', 396), ('f-f', 499), ('fs', 200)]
+    waypoints = [0, 7, 8, 9, 10]
+    assert sequence_problem(runs[:1] + runs[2:], [0, 8, 9, 10],
+                            ('fs', 'ef-2f', 'f-f', 'fs')) is None
+    problem = sequence_problem(runs, waypoints, ('fs', 'ef-2f', 'f-f', 'fs'))
+    assert problem.startswith('f-f for 25 samples while moving to or holding waypoint 7, '
+                              'where the program expects ef-2f')
+    assert 'never held' in sequence_problem(runs[:1], [0], ('fs', 'v-f'))

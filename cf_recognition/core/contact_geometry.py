@@ -40,8 +40,9 @@ __all__ = ['CORNER_PLANES', 'ObjectGeometry', 'ContactGeometryFeatures', 'Geomet
 #: origin, normals (pointing into free space) in the stand's frame: floor, wall_x, wall_y
 CORNER_PLANES = (('floor', (0.0, 0.0, 1.0)), ('wall_x', (-1.0, 0.0, 0.0)),
                  ('wall_y', (0.0, -1.0, 0.0)))
-#: within this of touching a distance is kept; beyond, only "far" (m)
-DEFAULT_CAP_M = 0.002
+#: within this of touching a distance is kept; beyond, only "far" (m): the tolerance within
+#: which a vertex counts as touching a plane in the CF vocabulary (docs/architecture.md)
+DEFAULT_CAP_M = 0.001
 #: deepest a vertex may lie inside a plane in recordings that fit the geometry (m): far
 #: beyond any contact's compliance, well below a wrong side's error
 DEFAULT_FIT_TOLERANCE_M = 0.004
@@ -222,3 +223,86 @@ def _fixture(position, quaternion, n: int) -> tuple[np.ndarray, np.ndarray]:
         raise FeatureError(f'fixture pose must be (3,)/(4,) or one per sample ({n}), got '
                            f'{c.shape} and {q.shape}')
     return c, _rotations(np.ascontiguousarray(q))
+
+
+class ContactGeometryExtractor:
+    """The contact-geometry features behind the interface of ``features.FeatureExtractor``
+    (``transform``, ``transform_one``, ``bound``, ``feature_names``, ``pose_frame``), so the
+    pipeline, the dataset and the node use it unchanged. It needs the stand's pose
+    (``pose_frame`` is 'fixture'): per call, or bound once for the per-sample path.
+
+    The per-sample path turns the planes into the tool's frame with one 3x3 product and
+    measures the 8 vertices against them with one (k, 3) x (3, 8) product.
+    """
+
+    pose_frame = 'fixture'
+    #: the paper extractor's reference orientation; unused here, kept for the model file
+    reference_quaternion_xyzw = np.array([0.0, 0.0, 0.0, 1.0])
+
+    def __init__(self, features: ContactGeometryFeatures | None = None, fixture=None,
+                 training_fixture=None):
+        self.features = features or ContactGeometryFeatures()
+        self.fixture = fixture
+        self.training_fixture = training_fixture
+        self._vertices_t = self.features.geometry.vertices_in_tool().T          # (3, 8)
+        self._cols = [0, 1, 3]
+        self._cap = self.features.cap_m
+        self._k = len(self.features.planes)
+        if fixture is not None:
+            r_f = _rotations(np.asarray(fixture.quaternion_xyzw, dtype=float)[None, :])[0]
+            # the planes' normals in the base frame (k, 3) and their offsets n . c_f
+            self._normals_base = self.features._normals() @ r_f.T
+            self._offsets = self._normals_base @ np.asarray(fixture.position_m, dtype=float)
+
+    def __repr__(self) -> str:
+        return f'ContactGeometryExtractor({self.features}, fixture={self.fixture})'
+
+    @property
+    def feature_names(self) -> tuple[str, ...]:
+        return self.features.feature_names
+
+    def bound(self, fixture) -> ContactGeometryExtractor:
+        return ContactGeometryExtractor(self.features, fixture, self.training_fixture)
+
+    def transform(self, wrench, position, quaternion_xyzw, fixture=None) -> np.ndarray:
+        """Features (n, 4 k); ``fixture``: a FixturePose or per-sample (positions (n, 3),
+        quaternions (n, 4)); default the bound one."""
+        fixture = self.fixture if fixture is None else fixture
+        if fixture is None:
+            raise FeatureError('the contact-geometry features need the stand\'s pose: give a '
+                               'fixture pose')
+        if isinstance(fixture, tuple):
+            fp, fq = fixture
+        else:
+            fp, fq = fixture.position_m, fixture.quaternion_xyzw
+        q = np.asarray(quaternion_xyzw, dtype=float)
+        q = q / np.linalg.norm(q, axis=1, keepdims=True)
+        return self.features.transform(wrench, position, q, fp, fq)
+
+    def transform_one(self, wrench6, position3, quaternion_xyzw4) -> np.ndarray:
+        """Features of one sample (the node's path): (6,), (3,), (4,) -> (4 k,)."""
+        if self.fixture is None:
+            raise FeatureError('contact-geometry model without a fixture pose: bind one first')
+        x, y, z, w = (float(v) for v in quaternion_xyzw4)
+        n2 = x * x + y * y + z * z + w * w
+        if not n2 > 1e-18:
+            raise FeatureError('zero quaternion: the pose carries no orientation')
+        s = 2.0 / n2
+        r_tool = np.array([[1 - s * (y * y + z * z), s * (x * y - z * w), s * (x * z + y * w)],
+                           [s * (x * y + z * w), 1 - s * (x * x + z * z), s * (y * z - x * w)],
+                           [s * (x * z - y * w), s * (y * z + x * w), 1 - s * (x * x + y * y)]])
+        a = self._normals_base @ r_tool                                       # (k, 3) in tool
+        d = a @ self._vertices_t + (self._normals_base @ np.asarray(position3, dtype=float)
+                                    - self._offsets)[:, None]                  # (k, 8)
+        d.sort(axis=1)
+        out = np.empty((self._k, 4))
+        np.clip(d[:, self._cols], -self._cap, self._cap, out=out[:, :3])
+        out[:, 3] = a @ np.asarray(wrench6[:3], dtype=float)
+        return out.ravel()
+
+    def to_dict(self) -> dict:
+        out = {'feature_names': list(self.feature_names), 'pose_frame': 'fixture',
+               'contact_geometry': self.features.to_dict()}
+        if self.training_fixture is not None:
+            out['training_fixture_pose'] = self.training_fixture.values
+        return out

@@ -139,7 +139,13 @@ def cli_method(extra: list[str], train_bags, test_bags, workdir: Path) -> tuple[
             result = json.loads(ev.stdout.strip().splitlines()[-1])
             decided.append(rows[:, 2])
         out.append((rows[:, 1], decided[0], tuple(result['labels']), decided[1]))
-    return out, report.get('train_s', train_s)
+    from cf_recognition.core.model_io import load_model
+    from cf_recognition.io.dataset import load_dataset
+    loaded = load_model(model)
+    extra = {'next_run_csr': report.get('next_run_csr'), 'cv_csr': report.get('cv_csr'),
+             'latency_us': latency_us(loaded.extractor, loaded.classifier,
+                                      load_dataset([str(test_bags[0])]))}
+    return out, report.get('train_s', train_s), extra
 
 
 # -- methods through the API ----------------------------------------------------------------
@@ -177,7 +183,11 @@ def force_copies(X, labels, groups, feats, share: float, scale, ramp_share: floa
 def geometry_method(train, tests, copies: bool, cap_m: float | None = None,
                     resolution_m: float | None = None) -> tuple[list, float]:
     from cf_recognition.core.classifier import CFClassifier
-    from cf_recognition.core.contact_geometry import DEFAULT_CAP_M, ContactGeometryFeatures
+    from cf_recognition.core.contact_geometry import (
+        DEFAULT_CAP_M,
+        ContactGeometryExtractor,
+        ContactGeometryFeatures,
+    )
     t0 = time.perf_counter()
     feats = ContactGeometryFeatures(cap_m=DEFAULT_CAP_M if cap_m is None else cap_m)
     resolution = RESOLUTION_M if resolution_m is None else resolution_m
@@ -198,13 +208,17 @@ def geometry_method(train, tests, copies: bool, cap_m: float | None = None,
                        rejection_quantile=0.001)
     clf.fit(X, y, groups=g)
     train_s = time.perf_counter() - t0
+    X0 = geometry_features(train, feats)[keep]
+    y0, g0 = train.labels[keep], train.source[keep]
+    extra = {'next_program_csr': next_program_estimate(clf, X0, y0, g0, feats, (0.7, 1.3), 0.87),
+             'latency_us': latency_us(ContactGeometryExtractor(feats), clf, tests[0])}
     out = []
     for ds in tests:
         ll = clf.log_likelihoods(geometry_features(ds, feats))
         predicted = np.asarray(clf.labels_)[np.argmax(ll, axis=1)]
         rejected = np.where(clf.is_unknown(ll), UNKNOWN, predicted)
         out.append((ds.labels, predicted, tuple(clf.labels_), rejected))
-    return out, train_s
+    return out, train_s, extra
 
 
 def sgb_method(train, tests) -> tuple[list, float]:
@@ -217,16 +231,68 @@ def sgb_method(train, tests) -> tuple[list, float]:
     train_s = time.perf_counter() - t0
     labels = tuple(sorted(set(train.labels[keep])))
     return [(ds.labels, np.asarray(sgb.predict(ds.features(fe))), labels) for ds in tests], \
-        train_s
+        train_s, {}
+
+
+def latency_us(extractor, classifier, ds, n: int = 2000) -> float:
+    """Median time of the node's per-sample features + scores over n samples of ``ds``."""
+    from cf_recognition.core.fixture import FixturePose
+    fixture = FixturePose.from_values([*ds.fixture_position[0], *ds.fixture_quaternion[0]])
+    one = extractor.bound(fixture).transform_one
+    score = classifier.log_likelihoods_one
+    times = []
+    for i in range(min(n, ds.wrench.shape[0])):
+        w, p, q = ds.wrench[i], ds.position[i], ds.quaternion[i]
+        t0 = time.perf_counter()
+        score(one(w, p, q))
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times) * 1e6)
+
+
+def next_program_estimate(clf, X, y, g, feats, scale, offset_std: float, draws: int = 16,
+                          seed: int = 0) -> float:
+    """The CSR to expect on another program of the same CFs: the training samples
+    re-classified with every visit's normal forces times s ~ U(scale) (another program presses
+    harder or softer; its tilts and places the features do not see) and a fresh run offset
+    N(0, 2 s^2) per recording on the normal forces, averaged over ``draws``."""
+    rng = np.random.default_rng(seed)
+    force_cols = [i for i, n in enumerate(feats.feature_names) if n.endswith('_force_n')]
+    change = np.flatnonzero((y[1:] != y[:-1]) | (g[1:] != g[:-1])) + 1
+    visit = np.zeros(len(y), dtype=int)
+    visit[change] = 1
+    visit = np.cumsum(visit)
+    fs = clf.free_space_label_
+    out = []
+    for _ in range(draws):
+        Xd = X.copy()
+        s = rng.uniform(*scale, visit.max() + 1)[visit]
+        contact = y != fs
+        Xd[np.ix_(contact, force_cols)] *= s[contact, None]
+        offset = rng.normal(0.0, np.sqrt(2.0) * offset_std, (g.max() + 1, len(force_cols)))
+        Xd[:, force_cols] += offset[g]
+        ll = clf.log_likelihoods(Xd)
+        out.append(float(np.mean(np.asarray(clf.labels_)[np.argmax(ll, axis=1)] == y)))
+    return float(np.mean(out))
 
 
 # -- the table --------------------------------------------------------------------------------
+
+def _fmt(value, spec: str) -> str:
+    return '-' if value is None else format(value, spec)
+
+
+def _expected(entry: dict, test: str) -> str:
+    """What train would report to expect on this test set."""
+    key = 'next_program_csr' if test.startswith('programs') else 'next_run_csr'
+    value = entry.get(key)
+    return '-' if value is None else f'{100 * value:.2f}'
+
 
 def summarise(results: dict) -> tuple[list, list, list]:
     """Rows of the main table and of the per-CF table."""
     header = ['method', 'demos', 'test', 'runs', 'CSR median %', 'CSR worst %',
               'worst CF in a run %', 'max contact read as fs %', 'wrong -> unknown %',
-              'CSR median rejecting %', 'train s']
+              'CSR median rejecting %', 'train s', 'expected %', 'per sample us']
     rows, cf_rows = [], []
     for (method, demos), entry in results.items():
         for test, runs in entry['tests'].items():
@@ -240,7 +306,8 @@ def summarise(results: dict) -> tuple[list, list, list]:
             rej_csr = f'{100 * np.median([r["csr_rejecting"] for r in rej]):.2f}' if rej else '-'
             rows.append([method, demos, test, len(runs), f'{100 * np.median(csr):.2f}',
                          f'{100 * min(csr):.2f}', f'{100 * worst_cf:.1f}',
-                         f'{100 * as_fs:.2f}', to_unknown, rej_csr, f'{entry["train_s"]:.2f}'])
+                         f'{100 * as_fs:.2f}', to_unknown, rej_csr, f'{entry["train_s"]:.2f}',
+                         _expected(entry, test), _fmt(entry.get('latency_us'), '.1f')])
             if test.startswith('programs'):
                 cfs = sorted({cf for r in runs for cf in r['per_cf']})
                 cells = []
@@ -290,21 +357,24 @@ def main() -> int:
             for method in methods:
                 t0 = time.perf_counter()
                 if method in ('default', 'paper'):
-                    out, train_s = cli_method([] if method == 'default' else
+                    out, train_s, extra = cli_method([] if method == 'default' else
                                               ['--preset', 'paper'], bags,
                                               [paths[s] for s in flat], Path(tmp))
                 elif method == 'SGB':
-                    out, train_s = sgb_method(train, [datasets[s] for s in flat])
+                    out, train_s, extra = sgb_method(train, [datasets[s] for s in flat])
                 else:
-                    out, train_s = geometry_method(train, [datasets[s] for s in flat],
+                    out, train_s, extra = geometry_method(train, [datasets[s] for s in flat],
                                                    copies=method == 'geometry')
                 per = dict(zip(flat, (scores(*o) for o in out)))
                 results[(method, demos)] = {
-                    'train_s': train_s,
+                    'train_s': train_s, **extra,
                     'tests': {name: [per[s] for s in specs] for name, specs in tests.items()},
                     'runs': {str(s): per[s] for s in flat}}
                 print(f'  {method}, {demos} demo(s): {time.perf_counter() - t0:.0f} s',
                       file=sys.stderr)
+    if args.json is not None:
+        args.json.write_text(json.dumps({f"{m}|{d}": v for (m, d), v in results.items()},
+                                        indent=1, default=str))
     header, rows, cf_rows = summarise(results)
     from results_page import markdown_table
     table = markdown_table(header, rows)

@@ -331,8 +331,10 @@ def _shuffled_visits(waypoints, rng: np.random.Generator) -> list[int]:
     return [0] + [i for b in perm for i in movable[b]] + [i for b in tail for i in b]
 
 
-#: a label run shorter than this (samples) is a touch in passing, no visit of the sequence
-MIN_VISIT_SAMPLES = 10
+#: a label run shorter than this (samples, 0.25 s at 100 Hz) is a CF passed through during a
+#: move (a hover pressing two planes touches one first), no visit of the sequence: every
+#: visit of a shipped task holds for a second or more
+MIN_VISIT_SAMPLES = 25
 
 
 def labelled_sequence(label_runs, other: str = 'other',

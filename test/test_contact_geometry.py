@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from cf_recognition.core.contact_geometry import (
+    DEFAULT_CAP_M,
     ContactGeometryFeatures,
     GeometryError,
     ObjectGeometry,
@@ -44,14 +45,14 @@ def test_face_edge_and_vertex_on_the_floor_and_far_planes():
     far = CORNER + np.array([-0.05 - half, -0.05 - half, 0.0])
     face = features(far + [0, 0, half], IDENTITY, wrench=(0, 0, 12, 0, 0, 0))
     assert np.allclose(face[0], [0, 0, 0, 12], atol=1e-9)          # floor: a face, 12 N
-    assert np.allclose(face[1:, :3], 0.002) and np.allclose(face[1:, 3], 0)   # walls: far
+    assert np.allclose(face[1:, :3], DEFAULT_CAP_M) and np.allclose(face[1:, 3], 0)  # far
     # tilted 16 deg about x: an edge on the floor (its lowest two vertices level)
     rise = half * (math.cos(math.radians(16)) + math.sin(math.radians(16)))
     edge = features(far + [0, 0, rise], quat_x(16))
-    assert np.allclose(edge[0, :3], [0, 0, 0.002], atol=1e-9)
-    # lifted 1 mm: the same edge at 1 mm, the rest far
-    lifted = features(far + [0, 0, rise + 0.001], quat_x(16))
-    assert np.allclose(lifted[0, :3], [0.001, 0.001, 0.002], atol=1e-9)
+    assert np.allclose(edge[0, :3], [0, 0, DEFAULT_CAP_M], atol=1e-9)
+    # lifted 0.4 mm: the same edge at 0.4 mm, the rest far
+    lifted = features(far + [0, 0, rise + 0.0004], quat_x(16))
+    assert np.allclose(lifted[0, :3], [0.0004, 0.0004, DEFAULT_CAP_M], atol=1e-9)
 
 
 def test_the_force_is_taken_along_each_planes_normal_in_the_stands_frame():

@@ -245,14 +245,15 @@ class ContactGeometryExtractor:
         self.fixture = fixture
         self.training_fixture = training_fixture
         self._vertices_t = self.features.geometry.vertices_in_tool().T          # (3, 8)
-        self._cols = [0, 1, 3]
         self._cap = self.features.cap_m
-        self._k = len(self.features.planes)
         if fixture is not None:
             r_f = _rotations(np.asarray(fixture.quaternion_xyzw, dtype=float)[None, :])[0]
             # the planes' normals in the base frame (k, 3) and their offsets n . c_f
             self._normals_base = self.features._normals() @ r_f.T
             self._offsets = self._normals_base @ np.asarray(fixture.position_m, dtype=float)
+            self._planes_one = [(tuple(float(v) for v in n), float(o))
+                                for n, o in zip(self._normals_base, self._offsets)]
+        self._vertices_one = [tuple(float(c) for c in v) for v in self._vertices_t.T]
 
     def __repr__(self) -> str:
         return f'ContactGeometryExtractor({self.features}, fixture={self.fixture})'
@@ -280,7 +281,10 @@ class ContactGeometryExtractor:
         return self.features.transform(wrench, position, q, fp, fq)
 
     def transform_one(self, wrench6, position3, quaternion_xyzw4) -> np.ndarray:
-        """Features of one sample (the node's path): (6,), (3,), (4,) -> (4 k,)."""
+        """Features of one sample (the node's path): (6,), (3,), (4,) -> (4 k,).
+
+        Plain float arithmetic (a small numpy call costs more than the arithmetic): per plane
+        its normal in the tool frame, the 8 vertex distances, three of them sorted out."""
         if self.fixture is None:
             raise FeatureError('contact-geometry model without a fixture pose: bind one first')
         x, y, z, w = (float(v) for v in quaternion_xyzw4)
@@ -288,17 +292,25 @@ class ContactGeometryExtractor:
         if not n2 > 1e-18:
             raise FeatureError('zero quaternion: the pose carries no orientation')
         s = 2.0 / n2
-        r_tool = np.array([[1 - s * (y * y + z * z), s * (x * y - z * w), s * (x * z + y * w)],
-                           [s * (x * y + z * w), 1 - s * (x * x + z * z), s * (y * z - x * w)],
-                           [s * (x * z - y * w), s * (y * z + x * w), 1 - s * (x * x + y * y)]])
-        a = self._normals_base @ r_tool                                       # (k, 3) in tool
-        d = a @ self._vertices_t + (self._normals_base @ np.asarray(position3, dtype=float)
-                                    - self._offsets)[:, None]                  # (k, 8)
-        d.sort(axis=1)
-        out = np.empty((self._k, 4))
-        np.clip(d[:, self._cols], -self._cap, self._cap, out=out[:, :3])
-        out[:, 3] = a @ np.asarray(wrench6[:3], dtype=float)
-        return out.ravel()
+        r00, r01, r02 = 1 - s * (y * y + z * z), s * (x * y - z * w), s * (x * z + y * w)
+        r10, r11, r12 = s * (x * y + z * w), 1 - s * (x * x + z * z), s * (y * z - x * w)
+        r20, r21, r22 = s * (x * z - y * w), s * (y * z + x * w), 1 - s * (x * x + y * y)
+        px, py, pz = float(position3[0]), float(position3[1]), float(position3[2])
+        fx, fy, fz = float(wrench6[0]), float(wrench6[1]), float(wrench6[2])
+        cap = self._cap
+        out = []
+        for (nx, ny, nz), off in self._planes_one:
+            # the plane's normal in the tool frame: R^T n
+            a0 = nx * r00 + ny * r10 + nz * r20
+            a1 = nx * r01 + ny * r11 + nz * r21
+            a2 = nx * r02 + ny * r12 + nz * r22
+            base = nx * px + ny * py + nz * pz - off
+            d = sorted([a0 * vx + a1 * vy + a2 * vz for vx, vy, vz in self._vertices_one])
+            for j in (0, 1, 3):
+                v = d[j] + base
+                out.append(cap if v > cap else -cap if v < -cap else v)
+            out.append(a0 * fx + a1 * fy + a2 * fz)
+        return np.array(out)
 
     def to_dict(self) -> dict:
         out = {'feature_names': list(self.feature_names), 'pose_frame': 'fixture',

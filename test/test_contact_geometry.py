@@ -35,9 +35,11 @@ def quat_multiply(a, b) -> np.ndarray:
 
 def features(position, quaternion, wrench=(0, 0, 0, 0, 0, 0), fixture=(CORNER, IDENTITY),
              geometry=None):
+    """(3 planes, 4): per plane nearest, second, fourth vertex distance, normal force."""
     f = ContactGeometryFeatures(geometry or ObjectGeometry.cube(SIDE))
-    return f.transform(np.atleast_2d(wrench), np.atleast_2d(position),
-                       np.atleast_2d(quaternion), *fixture)[0].reshape(3, 4)
+    x = f.transform(np.atleast_2d(wrench), np.atleast_2d(position),
+                    np.atleast_2d(quaternion), *fixture)[0]
+    return np.column_stack([x[3:].reshape(3, 3), x[:3]])
 
 
 def test_face_edge_and_vertex_on_the_floor_and_far_planes():
@@ -124,4 +126,4 @@ def test_the_per_sample_path_gives_the_vectorised_features():
     batch = ex.transform(w, p, q)
     one = np.array([ex.transform_one(w[i], p[i], q[i]) for i in range(n)])
     assert np.allclose(batch, one, atol=1e-12)
-    assert np.abs(batch[:, [0, 4, 8]]).max() < 0.05 + 1e-12
+    assert np.abs(batch[:, 3:]).max() <= 0.05 + 1e-12

@@ -123,9 +123,11 @@ class ObjectGeometry:
 
 @dataclass(frozen=True)
 class ContactGeometryFeatures:
-    """The features of the module docstring: per plane ``<plane>_nearest_m``, ``_second_m``,
-    ``_fourth_m`` and ``_force_n``, planes in ``planes`` order (name, unit normal in the stand's
-    frame; every plane through the stand's origin)."""
+    """The features of the module docstring: first the force along each plane's normal
+    (``<plane>_force_n``), then per plane ``<plane>_nearest_m``, ``_second_m`` and
+    ``_fourth_m``; planes in ``planes`` order (name, unit normal in the stand's frame; every
+    plane through the stand's origin). The forces come first, as the wrench does in the
+    paper's features (``blocks``)."""
 
     geometry: ObjectGeometry = field(default_factory=ObjectGeometry)
     planes: tuple = CORNER_PLANES
@@ -133,8 +135,17 @@ class ContactGeometryFeatures:
 
     @property
     def feature_names(self) -> tuple[str, ...]:
-        return tuple(f'{name}_{what}' for name, _ in self.planes
-                     for what in ('nearest_m', 'second_m', 'fourth_m', 'force_n'))
+        return tuple(f'{name}_force_n' for name, _ in self.planes) + tuple(
+            f'{name}_{what}' for name, _ in self.planes
+            for what in ('nearest_m', 'second_m', 'fourth_m'))
+
+    @property
+    def blocks(self) -> dict[str, tuple[int, ...]]:
+        """Block name -> columns: 'force' and 'wrench' the normal forces, 'pose' none (the
+        distances are no pose: nothing of a contact's place along its manifold is in them)."""
+        k = len(self.planes)
+        return {'force': tuple(range(k)), 'wrench': tuple(range(k)), 'pose': (),
+                'distance': tuple(range(k, 4 * k))}
 
     @property
     def n_features(self) -> int:
@@ -173,8 +184,7 @@ class ContactGeometryFeatures:
                                   fixture_quaternion)
         near = np.clip(d[:, :, [0, 1, 3]], -self.cap_m, self.cap_m)            # (n, k, 3)
         force = self.normal_forces(wrench, quaternion_xyzw, fixture_quaternion)
-        out = np.concatenate([near, force[:, :, None]], axis=2)                # (n, k, 4)
-        return out.reshape(out.shape[0], -1)
+        return np.concatenate([force, near.reshape(near.shape[0], -1)], axis=1)
 
     def check_fits(self, position, quaternion_xyzw, fixture_position, fixture_quaternion,
                    tolerance_m: float = DEFAULT_FIT_TOLERANCE_M, where: str = 'recordings'
@@ -262,6 +272,10 @@ class ContactGeometryExtractor:
     def feature_names(self) -> tuple[str, ...]:
         return self.features.feature_names
 
+    @property
+    def blocks(self) -> dict[str, tuple[int, ...]]:
+        return self.features.blocks
+
     def bound(self, fixture) -> ContactGeometryExtractor:
         return ContactGeometryExtractor(self.features, fixture, self.training_fixture)
 
@@ -298,7 +312,7 @@ class ContactGeometryExtractor:
         px, py, pz = float(position3[0]), float(position3[1]), float(position3[2])
         fx, fy, fz = float(wrench6[0]), float(wrench6[1]), float(wrench6[2])
         cap = self._cap
-        out = []
+        out, forces = [], []
         for (nx, ny, nz), off in self._planes_one:
             # the plane's normal in the tool frame: R^T n
             a0 = nx * r00 + ny * r10 + nz * r20
@@ -309,8 +323,8 @@ class ContactGeometryExtractor:
             for j in (0, 1, 3):
                 v = d[j] + base
                 out.append(cap if v > cap else -cap if v < -cap else v)
-            out.append(a0 * fx + a1 * fy + a2 * fz)
-        return np.array(out)
+            forces.append(a0 * fx + a1 * fy + a2 * fz)
+        return np.array(forces + out)
 
     def to_dict(self) -> dict:
         out = {'feature_names': list(self.feature_names), 'pose_frame': 'fixture',

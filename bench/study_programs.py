@@ -49,6 +49,10 @@ SETS = {'dev': (1, 4000, tuple(range(3011, 3019)), tuple(range(3021, 3029))),
         'held-out': (501, 4500, tuple(range(3111, 3119)), tuple(range(3121, 3129)))}
 #: the pose's resolution at the object: an encoder step (0.01 deg) over about 0.3 m
 RESOLUTION_M = 5.0e-5
+#: the force scales another program of the same CFs may press with (the copies' range)
+FORCE_SCALE = (0.5, 1.5)
+#: the force scales of the programs the estimate expects (the program family's range)
+PROGRAM_FORCE_SCALE = (0.7, 1.3)
 METHODS = ('default', 'paper', 'SGB', 'geometry', 'geometry-plain')
 
 
@@ -156,30 +160,6 @@ def geometry_features(ds, feats):
     return feats.transform(ds.wrench, ds.position, ds.quaternion, fp, fq)
 
 
-def force_copies(X, labels, groups, feats, share: float, scale, ramp_share: float, seed: int):
-    """Copies of contact samples with their normal forces times s ~ U(scale) (another program
-    presses harder or softer) and, ramp_share of them, times s ~ U(0, 1) (the load ramps);
-    free space (the CF of the weakest mean force) gets none."""
-    rng = np.random.default_rng(seed)
-    force_cols = [i for i, n in enumerate(feats.feature_names) if n.endswith('_force_n')]
-    cfs = list(dict.fromkeys(labels))
-    weakest = min(cfs, key=lambda c: np.abs(X[labels == c][:, force_cols]).sum(axis=1).mean())
-    xs, ls, gs = [X], [labels], [groups]
-    for cf in cfs:
-        if cf == weakest or cf == OTHER:
-            continue
-        idx = np.flatnonzero(labels == cf)
-        for n, (lo, hi) in ((int(round(share * idx.size)), scale),
-                            (int(round(ramp_share * idx.size)), (0.0, 1.0))):
-            pick = rng.choice(idx, n)
-            c = X[pick].copy()
-            c[:, force_cols] *= rng.uniform(lo, hi, (n, 1))
-            xs.append(c)
-            ls.append(labels[pick])
-            gs.append(groups[pick])
-    return np.vstack(xs), np.concatenate(ls), np.concatenate(gs)
-
-
 def geometry_method(train, tests, copies: bool, cap_m: float | None = None,
                     resolution_m: float | None = None) -> tuple[list, float]:
     from cf_recognition.core.classifier import CFClassifier
@@ -187,6 +167,9 @@ def geometry_method(train, tests, copies: bool, cap_m: float | None = None,
         DEFAULT_CAP_M,
         ContactGeometryExtractor,
         ContactGeometryFeatures,
+        force_copies,
+        next_program_csr,
+        with_resolution,
     )
     t0 = time.perf_counter()
     feats = ContactGeometryFeatures(cap_m=DEFAULT_CAP_M if cap_m is None else cap_m)
@@ -196,13 +179,10 @@ def geometry_method(train, tests, copies: bool, cap_m: float | None = None,
     X = geometry_features(train, feats)
     keep = train.labels != OTHER
     X, y, g = X[keep], train.labels[keep], train.source[keep]
+    blocks = feats.blocks
     if copies:
-        X, y, g = force_copies(X, y, g, feats, 1.0, (0.5, 1.5), 0.1, 0)
-    # the distances as a pose measurement resolves them: beyond cap a distance is exactly
-    # "far", which no density can be fitted to
-    dist = [i for i, n in enumerate(feats.feature_names) if n.endswith('_m')]
-    X = X.copy()
-    X[:, dist] += np.random.default_rng(1).normal(0.0, resolution, (X.shape[0], len(dist)))
+        X, y, g = force_copies(X, y, g, blocks['force'], 'fs', 1.0, FORCE_SCALE, 0.1, 0)
+    X = with_resolution(X, blocks['distance'], resolution, 1)
     bias = [0.87 if n.endswith('_force_n') else 0.0 for n in feats.feature_names]
     clf = CFClassifier(n_components='auto', random_state=0, bias_std=bias, cv_guard=10,
                        rejection_quantile=0.001)
@@ -210,7 +190,8 @@ def geometry_method(train, tests, copies: bool, cap_m: float | None = None,
     train_s = time.perf_counter() - t0
     X0 = geometry_features(train, feats)[keep]
     y0, g0 = train.labels[keep], train.source[keep]
-    extra = {'next_program_csr': next_program_estimate(clf, X0, y0, g0, feats, (0.7, 1.3), 0.87),
+    extra = {'next_program_csr': next_program_csr(clf, X0, y0, g0, blocks['force'],
+                                                  PROGRAM_FORCE_SCALE, 0.87),
              'latency_us': latency_us(ContactGeometryExtractor(feats), clf, tests[0])}
     out = []
     for ds in tests:
@@ -247,32 +228,6 @@ def latency_us(extractor, classifier, ds, n: int = 2000) -> float:
         score(one(w, p, q))
         times.append(time.perf_counter() - t0)
     return float(np.median(times) * 1e6)
-
-
-def next_program_estimate(clf, X, y, g, feats, scale, offset_std: float, draws: int = 16,
-                          seed: int = 0) -> float:
-    """The CSR to expect on another program of the same CFs: the training samples
-    re-classified with every visit's normal forces times s ~ U(scale) (another program presses
-    harder or softer; its tilts and places the features do not see) and a fresh run offset
-    N(0, 2 s^2) per recording on the normal forces, averaged over ``draws``."""
-    rng = np.random.default_rng(seed)
-    force_cols = [i for i, n in enumerate(feats.feature_names) if n.endswith('_force_n')]
-    change = np.flatnonzero((y[1:] != y[:-1]) | (g[1:] != g[:-1])) + 1
-    visit = np.zeros(len(y), dtype=int)
-    visit[change] = 1
-    visit = np.cumsum(visit)
-    fs = clf.free_space_label_
-    out = []
-    for _ in range(draws):
-        Xd = X.copy()
-        s = rng.uniform(*scale, visit.max() + 1)[visit]
-        contact = y != fs
-        Xd[np.ix_(contact, force_cols)] *= s[contact, None]
-        offset = rng.normal(0.0, np.sqrt(2.0) * offset_std, (g.max() + 1, len(force_cols)))
-        Xd[:, force_cols] += offset[g]
-        ll = clf.log_likelihoods(Xd)
-        out.append(float(np.mean(np.asarray(clf.labels_)[np.argmax(ll, axis=1)] == y)))
-    return float(np.mean(out))
 
 
 # -- the table --------------------------------------------------------------------------------

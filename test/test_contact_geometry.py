@@ -127,3 +127,47 @@ def test_the_per_sample_path_gives_the_vectorised_features():
     one = np.array([ex.transform_one(w[i], p[i], q[i]) for i in range(n)])
     assert np.allclose(batch, one, atol=1e-12)
     assert np.abs(batch[:, 3:]).max() <= 0.05 + 1e-12
+
+
+def test_force_copies_scale_only_the_forces_of_contact_cfs():
+    from cf_recognition.core.contact_geometry import force_copies
+    rng = np.random.default_rng(0)
+    X = np.column_stack([rng.uniform(5, 10, 40), rng.normal(0, 1e-4, 40)])
+    labels = np.array(['fs'] * 10 + ['v-f'] * 30)
+    groups = np.zeros(40, dtype=int)
+    Xc, lc, gc = force_copies(X, labels, groups, [0], 'fs', 1.0, (0.5, 1.5), 0.1, 3)
+    again = force_copies(X, labels, groups, [0], 'fs', 1.0, (0.5, 1.5), 0.1, 3)
+    assert np.array_equal(Xc, again[0])
+    assert (lc == 'fs').sum() == 10 and (lc == 'v-f').sum() == 30 + 30 + 3
+    new = Xc[40:]
+    assert np.isin(new[:, 1], X[10:, 1]).all()                     # distances kept
+    assert new[:, 0].max() <= 1.5 * X[10:, 0].max() and new[:, 0].min() >= 0.0
+    assert np.array_equal(gc, np.zeros(len(lc), dtype=int))
+
+
+def test_with_resolution_jitters_the_distances_only():
+    from cf_recognition.core.contact_geometry import with_resolution
+    X = np.ones((1000, 3))
+    out = with_resolution(X, [1, 2], 5e-5, 0)
+    assert np.array_equal(out[:, 0], X[:, 0]) and np.array_equal(X, np.ones((1000, 3)))
+    assert np.allclose(out[:, 1:].std(axis=0), 5e-5, rtol=0.1)
+
+
+def test_next_program_csr_re_classifies_with_scaled_forces():
+    from cf_recognition.core.contact_geometry import next_program_csr
+
+    class ByForce:
+        """fs below 3 N, else v-f."""
+        labels_ = ('fs', 'v-f')
+        free_space_label_ = 'fs'
+
+        def log_likelihoods(self, X):
+            contact = X[:, 0] > 3.0
+            return np.column_stack([np.where(contact, -1.0, 0.0), np.where(contact, 0.0, -1.0)])
+
+    X = np.array([[0.0], [0.2], [10.0], [10.0]])
+    labels = np.array(['fs', 'fs', 'v-f', 'v-f'])
+    groups = np.zeros(4, dtype=int)
+    assert next_program_csr(ByForce(), X, labels, groups, [0], (0.7, 1.3), 0.0) == 1.0
+    # forces scaled down to a fifth: the contact reads as free space
+    assert next_program_csr(ByForce(), X, labels, groups, [0], (0.2, 0.2), 0.0) == 0.5

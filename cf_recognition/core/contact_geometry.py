@@ -332,3 +332,84 @@ class ContactGeometryExtractor:
         if self.training_fixture is not None:
             out['training_fixture_pose'] = self.training_fixture.values
         return out
+
+
+# -- training along each CF's manifold ------------------------------------------------------
+
+def _visits(labels: np.ndarray, groups: np.ndarray) -> np.ndarray:
+    """Index (n,) of each sample's visit: a run of one label within one recording."""
+    change = np.flatnonzero((labels[1:] != labels[:-1]) | (groups[1:] != groups[:-1])) + 1
+    visit = np.zeros(len(labels), dtype=int)
+    visit[change] = 1
+    return np.cumsum(visit)
+
+
+def force_copies(X: np.ndarray, labels: np.ndarray, groups: np.ndarray,
+                 force_columns, free_space: str, share: float, scale: tuple[float, float],
+                 ramp_share: float, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The samples plus copies along each contact CF's manifold in force: another program
+    presses the same contact harder or softer, and every contact is made and broken through
+    all loads (docs/architecture.md, "Load ramps").
+
+    Per CF but ``free_space``: ``round(share n)`` copies of randomly picked samples with their
+    ``force_columns`` times s ~ U(scale), and ``round(ramp_share n)`` with s ~ U(0, 1); the
+    distances are kept (the contact's geometry does not change with its load). X (n, d),
+    labels and groups (n,); returns the three with the copies appended (deterministic in
+    ``seed``)."""
+    rng = np.random.default_rng(seed)
+    cols = list(force_columns)
+    xs, ls, gs = [X], [labels], [groups]
+    for cf in dict.fromkeys(labels.tolist()):
+        if cf == free_space:
+            continue
+        idx = np.flatnonzero(labels == cf)
+        for n, (lo, hi) in ((int(round(share * idx.size)), scale),
+                            (int(round(ramp_share * idx.size)), (0.0, 1.0))):
+            if n == 0:
+                continue
+            pick = rng.choice(idx, n)
+            c = X[pick].copy()
+            c[:, cols] *= rng.uniform(lo, hi, (n, 1))
+            xs.append(c)
+            ls.append(labels[pick])
+            gs.append(groups[pick])
+    return np.vstack(xs), np.concatenate(ls), np.concatenate(gs)
+
+
+def with_resolution(X: np.ndarray, distance_columns, resolution_m: float, seed: int
+                    ) -> np.ndarray:
+    """X with N(0, resolution_m^2) added to the distance columns: a distance beyond the cap is
+    exactly the cap, which no density can be fitted to; the pose measures it only to its
+    resolution anyway."""
+    out = np.array(X, dtype=float, copy=True)
+    cols = list(distance_columns)
+    out[:, cols] += np.random.default_rng(seed).normal(0.0, resolution_m, (len(out), len(cols)))
+    return out
+
+
+def next_program_csr(classifier, X: np.ndarray, labels: np.ndarray, groups: np.ndarray,
+                     force_columns, scale: tuple[float, float], offset_std: float,
+                     draws: int = 16, seed: int = 0) -> float:
+    """The CSR to expect on another program of the same CFs: the (recorded, uncopied) training
+    samples re-classified with every contact visit's normal forces times s ~ U(scale) (another
+    program presses harder or softer; its tilts and places the features do not see) and a
+    fresh run offset N(0, 2 offset_std^2) per recording on the forces, averaged over
+    ``draws``. ``classifier``: fitted, with ``labels_``, ``free_space_label_`` and
+    ``log_likelihoods``."""
+    rng = np.random.default_rng(seed)
+    cols = list(force_columns)
+    visit = _visits(labels, groups)
+    contact = labels != classifier.free_space_label_
+    recordings = np.unique(groups, return_inverse=True)[1]
+    names = np.asarray(classifier.labels_)
+    known = np.isin(labels, names)
+    out = []
+    for _ in range(draws):
+        Xd = np.array(X, dtype=float, copy=True)
+        s = rng.uniform(scale[0], scale[1], visit.max() + 1)[visit]
+        Xd[np.ix_(contact, cols)] *= s[contact, None]
+        offset = rng.normal(0.0, math.sqrt(2.0) * offset_std, (recordings.max() + 1, len(cols)))
+        Xd[:, cols] += offset[recordings]
+        predicted = names[np.argmax(classifier.log_likelihoods(Xd[known]), axis=1)]
+        out.append(float(np.mean(predicted == labels[known])))
+    return float(np.mean(out))

@@ -14,8 +14,10 @@ median / worst over the program runs; the training time.
 
 Methods: ``default`` (``cf-recognition train``), ``paper`` (``--preset paper``), ``SGB``
 (``core.baselines.SGB`` on the paper's features), ``geometry`` (the contact-geometry
-features of ``core.contact_geometry`` with the EM-GMM classifier and force-scale copies),
-``geometry-plain`` (without the copies). Nothing is chosen on the held-out draws: they are
+features of ``core.contact_geometry``, distances jittered to the pose's resolution, with the
+EM-GMM classifier, its cross-validated selection and the run-offset widening),
+``geometry + force copies`` (the same with copies along each contact CF's force manifold,
+x0.5-1.5, and load-ramp copies). Nothing is chosen on the held-out draws: they are
 for the final figures only.
 
 Seeds (none used elsewhere in the repository): training runs A 3001 (1 demo), 3001-3003 (3
@@ -47,13 +49,9 @@ TRAIN = (3001, 3002, 3003)
 #: per set: first program seed, run seed base of the programs, repeats of A's own program, task B
 SETS = {'dev': (1, 4000, tuple(range(3011, 3019)), tuple(range(3021, 3029))),
         'held-out': (501, 4500, tuple(range(3111, 3119)), tuple(range(3121, 3129)))}
-#: the pose's resolution at the object: an encoder step (0.01 deg) over about 0.3 m
-RESOLUTION_M = 5.0e-5
-#: the force scales another program of the same CFs may press with (the copies' range)
+#: the force scales of the copies (geometry + force copies)
 FORCE_SCALE = (0.5, 1.5)
-#: the force scales of the programs the estimate expects (the program family's range)
-PROGRAM_FORCE_SCALE = (0.7, 1.3)
-METHODS = ('default', 'paper', 'SGB', 'geometry', 'geometry-plain')
+METHODS = ('default', 'paper', 'SGB', 'geometry', 'geometry + force copies')
 
 
 def _simulate(spec: tuple, bag: Path) -> tuple[float, str]:
@@ -165,6 +163,8 @@ def geometry_method(train, tests, copies: bool, cap_m: float | None = None,
     from cf_recognition.core.classifier import CFClassifier
     from cf_recognition.core.contact_geometry import (
         DEFAULT_CAP_M,
+        DEFAULT_RESOLUTION_M,
+        PROGRAM_FORCE_SCALE,
         ContactGeometryExtractor,
         ContactGeometryFeatures,
         force_copies,
@@ -173,7 +173,7 @@ def geometry_method(train, tests, copies: bool, cap_m: float | None = None,
     )
     t0 = time.perf_counter()
     feats = ContactGeometryFeatures(cap_m=DEFAULT_CAP_M if cap_m is None else cap_m)
-    resolution = RESOLUTION_M if resolution_m is None else resolution_m
+    resolution = DEFAULT_RESOLUTION_M if resolution_m is None else resolution_m
     fp, fq = train.fixture_position, train.fixture_quaternion
     feats.check_fits(train.position, train.quaternion, fp, fq)
     X = geometry_features(train, feats)
@@ -319,7 +319,7 @@ def main() -> int:
                     out, train_s, extra = sgb_method(train, [datasets[s] for s in flat])
                 else:
                     out, train_s, extra = geometry_method(train, [datasets[s] for s in flat],
-                                                   copies=method == 'geometry')
+                                                          copies=method != 'geometry')
                 per = dict(zip(flat, (scores(*o) for o in out)))
                 results[(method, demos)] = {
                     'train_s': train_s, **extra,

@@ -34,7 +34,9 @@ import numpy as np
 
 from cf_recognition.errors import FeatureError
 
-__all__ = ['CORNER_PLANES', 'ObjectGeometry', 'ContactGeometryFeatures', 'GeometryError']
+__all__ = ['CORNER_PLANES', 'DEFAULT_CAP_M', 'DEFAULT_RESOLUTION_M', 'PROGRAM_FORCE_SCALE',
+           'ContactGeometryExtractor', 'ContactGeometryFeatures', 'GeometryError',
+           'ObjectGeometry', 'force_copies', 'next_program_csr', 'with_resolution']
 
 #: the stand of the shipped scene: a corner of three orthogonal planes through the stand's
 #: origin, normals (pointing into free space) in the stand's frame: floor, wall_x, wall_y
@@ -43,6 +45,12 @@ CORNER_PLANES = (('floor', (0.0, 0.0, 1.0)), ('wall_x', (-1.0, 0.0, 0.0)),
 #: within this of touching a distance is kept; beyond, only "far" (m): the tolerance within
 #: which a vertex counts as touching a plane in the CF vocabulary (docs/architecture.md)
 DEFAULT_CAP_M = 0.001
+#: the pose's resolution at the object (an encoder step of 0.01 deg over about 0.3 m): what
+#: the training distances are jittered by (``with_resolution``)
+DEFAULT_RESOLUTION_M = 5.0e-5
+#: the press-force factors another program of the same CFs is expected to use
+#: (``next_program_csr``): the range of the simulator's program family
+PROGRAM_FORCE_SCALE = (0.7, 1.3)
 #: deepest a vertex may lie inside a plane in recordings that fit the geometry (m): far
 #: beyond any contact's compliance, well below a wrong side's error
 DEFAULT_FIT_TOLERANCE_M = 0.004

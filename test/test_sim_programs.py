@@ -180,3 +180,15 @@ def test_a_sequence_problem_names_the_visit_and_the_waypoint():
     assert problem.startswith('f-f for 25 samples while moving to or holding waypoint 7, '
                               'where the program expects ef-2f')
     assert 'never held' in sequence_problem(runs[:1], [0], ('fs', 'v-f'))
+
+
+def test_a_drawn_program_runs_in_pybullet_and_holds_its_cfs(tmp_path):
+    from cf_sim_bridge.record import simulate_to_bag
+    stats = simulate_to_bag('short', 1, tmp_path / 'run', program_seed=2,
+                            program={'shuffle': True})
+    assert stats.program and stats.program[0].startswith('program seed 2: another program')
+    assert stats.expected_sequence == draw_program(load_task('short'), 2,
+                                                   {'shuffle': True})[0].sequence
+    assert stats.sequence_problem is None
+    assert stats.labelled_sequence == stats.expected_sequence
+    assert not stats.mismatches

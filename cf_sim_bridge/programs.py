@@ -38,15 +38,13 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from cf_sim_bridge.labeller import VERTEX_TOLERANCE_M, label_from_counts
+from cf_sim_bridge.labeller import VERTEX_TOLERANCE_M, cube_vertices, label_from_counts
 from cf_sim_bridge.scene import PLANE_NAMES, PLANE_NORMALS
 from cf_sim_bridge.tasks import Task, TaskError, Waypoint, program_settings, tilt_matrix
 
 #: the cube of the shipped scene (cf_sim_bridge.scene.SceneConfig.cube_side_m)
 DEFAULT_CUBE_SIDE_M = 0.07
 
-_VERTEX_SIGNS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)],
-                         dtype=float)
 #: vertices within this depth of a plane's lowest one belong to its contact feature
 _FEATURE_TOLERANCE_M = 1.0e-6
 
@@ -131,7 +129,7 @@ def _pressed(state: dict) -> list[int]:
 
 def _nominal_vertices(rot: np.ndarray, half: float) -> np.ndarray:
     """Vertices (8, 3) of the cube about its centre at rotation ``rot``."""
-    return (half * _VERTEX_SIGNS) @ rot.T
+    return cube_vertices(np.zeros(3), rot, 2.0 * half)
 
 
 def contact_check(rot: np.ndarray, pressed: list[int], half: float) -> tuple[str, float]:

@@ -1,4 +1,5 @@
-"""Another program of the same CFs: a task's contact formations, programmed anew from a seed.
+"""Another program of the same CFs: a task's contact formations, programmed anew from a seed
+(docs/architecture.md, "Programs of the same CFs").
 
 A lab does not repeat one program: it writes the next one for the same part, with the same
 contact formations approached from elsewhere, at another tilt, pressed harder or softer, in

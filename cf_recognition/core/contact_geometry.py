@@ -1,9 +1,9 @@
 """Features that the contact formation fixes and the program does not: the object against the
 stand's planes, from the measured pose, the wrench and the object's stated geometry.
 
-A CF is defined by which features of the object touch which plane (docs/architecture.md; the
-simulator's labeller counts the vertices within a tolerance of each plane in contact). A
-program decides where along each contact's manifold it holds the object: the tilt, the place
+A CF is defined by which features of the object touch which plane (the simulator's labeller
+counts the vertices within a tolerance of each plane in contact; docs/architecture.md,
+"Contact geometry"). A program decides where along each contact's manifold it holds the object: the tilt, the place
 on the plane, the force. The paper's features (wrench and tool pose) see the program; these
 see the contact:
 
@@ -43,7 +43,7 @@ __all__ = ['CORNER_PLANES', 'DEFAULT_CAP_M', 'DEFAULT_RESOLUTION_M', 'PROGRAM_FO
 CORNER_PLANES = (('floor', (0.0, 0.0, 1.0)), ('wall_x', (-1.0, 0.0, 0.0)),
                  ('wall_y', (0.0, -1.0, 0.0)))
 #: within this of touching a distance is kept; beyond, only "far" (m): the tolerance within
-#: which a vertex counts as touching a plane in the CF vocabulary (docs/architecture.md)
+#: which a vertex counts as touching a plane in the CF vocabulary
 DEFAULT_CAP_M = 0.001
 #: the pose's resolution at the object (an encoder step of 0.01 deg over about 0.3 m): what
 #: the training distances are jittered by (``with_resolution``)

@@ -3,9 +3,9 @@ stand's planes, from the measured pose, the wrench and the object's stated geome
 
 A CF is defined by which features of the object touch which plane (the simulator's labeller
 counts the vertices within a tolerance of each plane in contact; docs/architecture.md,
-"Contact geometry"). A program decides where along each contact's manifold it holds the object: the tilt, the place
-on the plane, the force. The paper's features (wrench and tool pose) see the program; these
-see the contact:
+"Contact geometry"). A program decides where along each contact's manifold it holds the
+object: the tilt, the place on the plane, the force. The paper's features (wrench and tool
+pose) see the program; these see the contact:
 
 * per plane k of the stand (its normal n_k and a point c_k in the stand's frame), the signed
   distances of the object's vertices, sorted: d_1 <= d_2 <= ... The features are d_1 (the

@@ -145,6 +145,7 @@ def cli_method(extra: list[str], train_bags, test_bags, workdir: Path) -> tuple[
     from cf_recognition.io.dataset import load_dataset
     loaded = load_model(model)
     extra = {'next_run_csr': report.get('next_run_csr'), 'cv_csr': report.get('cv_csr'),
+             'next_program_csr': report.get('next_program_csr'),
              'latency_us': latency_us(loaded.extractor, loaded.classifier,
                                       load_dataset([str(test_bags[0])]))}
     return out, report.get('train_s', train_s), extra
@@ -160,7 +161,6 @@ def geometry_features(ds, feats):
 
 def geometry_method(train, tests, copies: bool, cap_m: float | None = None,
                     resolution_m: float | None = None) -> tuple[list, float]:
-    from cf_recognition.core.classifier import CFClassifier
     from cf_recognition.core.contact_geometry import (
         DEFAULT_CAP_M,
         DEFAULT_RESOLUTION_M,
@@ -183,10 +183,8 @@ def geometry_method(train, tests, copies: bool, cap_m: float | None = None,
     if copies:
         X, y, g = force_copies(X, y, g, blocks['force'], 'fs', 1.0, FORCE_SCALE, 0.1, 0)
     X = with_resolution(X, blocks['distance'], resolution, 1)
-    bias = [0.87 if n.endswith('_force_n') else 0.0 for n in feats.feature_names]
-    clf = CFClassifier(n_components='auto', random_state=0, bias_std=bias, cv_guard=10,
-                       rejection_quantile=0.001)
-    clf.fit(X, y, groups=g)
+    from cf_recognition.training import GEOMETRY, fit_classifier
+    clf = fit_classifier(X, y, g, GEOMETRY, blocks, 100.0)
     train_s = time.perf_counter() - t0
     X0 = geometry_features(train, feats)[keep]
     y0, g0 = train.labels[keep], train.source[keep]
@@ -311,15 +309,15 @@ def main() -> int:
             flat = [s for specs in tests.values() for s in specs]
             for method in methods:
                 t0 = time.perf_counter()
-                if method in ('default', 'paper'):
-                    out, train_s, extra = cli_method([] if method == 'default' else
-                                              ['--preset', 'paper'], bags,
-                                              [paths[s] for s in flat], Path(tmp))
+                if method in ('default', 'paper', 'geometry'):
+                    out, train_s, extra = cli_method(
+                        [] if method == 'default' else ['--preset', method], bags,
+                        [paths[s] for s in flat], Path(tmp))
                 elif method == 'SGB':
                     out, train_s, extra = sgb_method(train, [datasets[s] for s in flat])
                 else:
                     out, train_s, extra = geometry_method(train, [datasets[s] for s in flat],
-                                                          copies=method != 'geometry')
+                                                          copies=True)
                 per = dict(zip(flat, (scores(*o) for o in out)))
                 results[(method, demos)] = {
                     'train_s': train_s, **extra,

@@ -41,6 +41,7 @@ from cf_recognition.training.recipe import (
     DEFAULT_REJECTION_QUANTILE,
     DEFAULT_WRENCH_BIAS_STD,
     FOLD_SCHEMES,
+    GEOMETRY,
     PAPER,
     ContactPoses,
     CrossValidation,
@@ -190,11 +191,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('bags', nargs='+', metavar='BAG', help='rosbag2 recordings (mcap/sqlite3)')
     parser.add_argument('--out', required=True, type=Path, metavar='MODEL',
                         help='model file to write (.npz)')
-    parser.add_argument('--preset', choices=('paper',), default=None,
+    parser.add_argument('--preset', choices=('paper', 'geometry'), default=None,
                         help="'paper': exactly the paper's model (3 full-covariance components "
                              'per CF, fixed, reg-covar 1e-6, no bias widening), no selection; '
                              'cannot be combined with --components, --selection, --cv-score, '
-                             '--covariance, --reg-covar or --wrench-bias-std')
+                             "--covariance, --reg-covar or --wrench-bias-std. 'geometry': the "
+                             "contact-geometry features (the object against the stand's "
+                             'planes, the force along their normals: what the CF fixes and '
+                             'another program of the same CFs does not change); needs the '
+                             "stand's pose and the object (--object-sides, --tool-to-object)")
     parser.add_argument('--components', type=_components, default=None, metavar='N|auto',
                         help="Gaussian components per mixture, or 'auto' (default): per CF, "
                              'components (1-8), covariance type and regularisation chosen by '
@@ -261,6 +266,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'topic of --labels; needed when --labels gives segmentation files)')
     parser.add_argument('--seed', type=nonnegative_int, default=0,
                         help='random seed of EM (default 0)')
+    parser.add_argument('--object-sides', type=_object_sides, default=None, metavar='S|X,Y,Z',
+                        help='--preset geometry: the sides of the box the tool holds, m (one '
+                             "for a cube; default 0.07, the simulator's cube)")
+    parser.add_argument('--tool-to-object', type=_tool_to_object, default=None,
+                        metavar='X,Y,Z,QX,QY,QZ,QW',
+                        help="--preset geometry: the box's centre and axes in the tool frame "
+                             '(default 0,0,0,0,0,0,1: the tool frame at its centre)')
     parser.add_argument('--pose-frame', choices=('auto', 'base', 'fixture'), default='auto',
                         help='pose features relative to the stand (fixture) or in the robot\'s '
                              'base frame (the paper); auto: fixture when the bags carry the '
@@ -326,15 +338,53 @@ def _selection_from_args(args: argparse.Namespace):
         reg_covars=(args.reg_covar,) if args.reg_covar is not None else default.reg_covars)
 
 
+def _object_sides(text: str) -> tuple[float, float, float]:
+    try:
+        values = [float(v) for v in text.split(',')]
+    except ValueError:
+        values = []
+    if len(values) == 1:
+        values *= 3
+    if len(values) != 3 or not all(v > 0 for v in values):
+        raise argparse.ArgumentTypeError(f'expected one or three positive lengths (m), got '
+                                         f'{text!r}')
+    return (values[0], values[1], values[2])
+
+
+def _tool_to_object(text: str) -> tuple[float, ...]:
+    try:
+        values = tuple(float(v) for v in text.split(','))
+    except ValueError:
+        values = ()
+    if len(values) != 7:
+        raise argparse.ArgumentTypeError(f'expected X,Y,Z,QX,QY,QZ,QW (7 numbers), got {text!r}')
+    return values
+
+
 def recipe_from_args(args: argparse.Namespace) -> Recipe:
     """The recipe the command line asks for: :data:`DEFAULT` (or :data:`PAPER` with --preset
     paper) with each given option in place of the recipe's own.
 
     Raises CFRecognitionError when --preset paper is combined with a selection option.
     """
+    preset = getattr(args, 'preset', None)
+    geometry = {k: v for k, v in (('object_sides_m', getattr(args, 'object_sides', None)),
+                                  ('tool_to_object', getattr(args, 'tool_to_object', None)))
+                if v is not None}
+    if geometry and preset != 'geometry':
+        raise CFRecognitionError('--object-sides/--tool-to-object describe the object of '
+                                 '--preset geometry: add it, or drop them')
+    if preset == 'geometry':
+        given = [flag for name, flag in (('load_ramp', '--load-ramp'),
+                                         ('contact_pose_spread', '--contact-pose-spread'))
+                 if getattr(args, name, None)]
+        if given:
+            raise CFRecognitionError(f'{", ".join(given)} shape the paper\'s wrench and pose '
+                                     'features; --preset geometry has no pose: drop them')
+    features = (Features(kind='contact_geometry', **geometry) if preset == 'geometry' else
+                Features(pose_frame=args.pose_frame))
     common = {'structure': args.structure, 'priors': args.priors, 'seed': args.seed,
-              'rejection_quantile': args.rejection_quantile,
-              'features': Features(pose_frame=args.pose_frame)}
+              'rejection_quantile': args.rejection_quantile, 'features': features}
     if getattr(args, 'preset', None) == 'paper':
         given = [flag for name, flag in SELECTION_OPTIONS.items()
                  if getattr(args, name, None) is not None]
@@ -343,7 +393,8 @@ def recipe_from_args(args: argparse.Namespace) -> Recipe:
                 f'--preset paper fixes the model (3 full components per CF); it cannot be '
                 f'combined with {", ".join(given)}: drop them, or drop --preset')
         return PAPER.replace(**common)
-    recipe = DEFAULT.replace(selection=_selection_from_args(args), **common)
+    base = GEOMETRY if preset == 'geometry' else DEFAULT
+    recipe = base.replace(selection=_selection_from_args(args), **common)
     if args.reg_covar is not None:
         recipe = recipe.replace(reg_covar=args.reg_covar)
     for value, name, make in ((getattr(args, 'wrench_bias_std', None), 'run_offset', RunOffset),
@@ -592,8 +643,19 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
               f'times 1 + {poses.spread:g} (--contact-pose-spread; 0: none)',
               file=out)
     else:
-        print('contact poses not widened (--contact-pose-spread 0 or --preset paper)',
+        print('contact poses not widened (--contact-pose-spread 0 or --preset paper/geometry)',
               file=out)
+    next_program = model.metadata.get('next_program_csr')
+    if next_program is not None:
+        lo, hi = model.metadata['next_program_force_scale']
+        print(f'expected on another program of the same CFs: CSR {100 * next_program:.2f} % '
+              f'(the training samples with every contact visit pressed x{lo:g}-{hi:g} and a '
+              'fresh run offset; the tilts and places of another program the features do not '
+              'see)', file=out)
+    else:
+        print('another program of the same CFs (other tilts, places, forces) is not '
+              "estimated: the paper's features see where the demonstration held each contact "
+              '(--preset geometry reads the contact itself)', file=out)
     frame = model.extractor.pose_frame
     if frame == 'fixture':
         where = model.extractor.training_fixture
@@ -622,6 +684,7 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
             'cv_csr_by_folds': None if cv is None else cv.get('cv_csr_by_folds') or None,
             'next_run_csr': next_run.get('csr'),
             'next_run_method': next_run.get('method'),
+            'next_program_csr': model.metadata.get('next_program_csr'),
             'cv_per_cf': None if cv is None else cv['cv_per_cf'],
             'folds': None if cv is None else cv['folds'],
             'cv_criterion': None if cv is None else cv['criterion'],

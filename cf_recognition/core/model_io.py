@@ -59,6 +59,10 @@ import numpy as np
 
 from cf_recognition.core.bounded import loads_json, regular_file_size
 from cf_recognition.core.classifier import CFClassifier
+from cf_recognition.core.contact_geometry import (
+    ContactGeometryExtractor,
+    ContactGeometryFeatures,
+)
 from cf_recognition.core.features import FEATURE_BLOCKS, FEATURE_NAMES, FeatureExtractor
 from cf_recognition.core.fixture import FixturePose
 from cf_recognition.core.mixture.gaussian import COVARIANCE_TYPES, GaussianMixture, covariance_shape
@@ -112,7 +116,7 @@ class CFModel:
     """
 
     classifier: CFClassifier
-    extractor: FeatureExtractor
+    extractor: FeatureExtractor | ContactGeometryExtractor
     metadata: dict = dataclasses.field(default_factory=dict)
     #: the content hash stored in the file this model was loaded from (None if not loaded):
     #: the model's id is the file's, also when this version would serialise it differently
@@ -173,6 +177,8 @@ def model_to_arrays(model: CFModel) -> dict:
     }
     if model.extractor.training_fixture is not None:
         meta['training_fixture_pose'] = model.extractor.training_fixture.values
+    if isinstance(model.extractor, ContactGeometryExtractor):
+        meta['contact_geometry'] = model.extractor.features.to_dict()
     if clf.rejection_calibration_ is not None:
         meta['rejection_calibration'] = clf.rejection_calibration_
     if clf.cv_report_ is not None:
@@ -295,6 +301,8 @@ METADATA_SCHEMA = Mapping({
     'rejection_calibration': Field('mapping', nullable=True),
     'pose_frame': Field('str'),
     'training_fixture_pose': Field('any'),   # FixturePose.from_values checks it
+    # the contact-geometry features (ContactGeometryFeatures.from_dict checks it)
+    'contact_geometry': Field('mapping', nullable=True),
 }, required=('format', 'format_version', 'labels', 'feature_names', 'structure'),
     open=True)
 
@@ -502,6 +510,14 @@ def load_model(path, feature_names=FEATURE_NAMES) -> CFModel:
     if list(names) != list(meta['feature_names']):
         raise ModelFileError(f'{path}: feature_names array disagrees with metadata: the file '
                              'is inconsistent; retrain')
+    geometry = None
+    if meta.get('contact_geometry') is not None:
+        try:
+            geometry = ContactGeometryFeatures.from_dict(meta['contact_geometry'])
+        except CFRecognitionError as err:
+            raise ModelFileError(f'{path}: {err}; retrain') from err
+        # the model's own features: the paper's names do not apply
+        feature_names = geometry.feature_names
     if feature_names is not None and names != tuple(feature_names):
         raise ModelFileError(f'{path}: model trained on features {names}, but this '
                              f'cf_recognition extracts {tuple(feature_names)}: retrain the model')
@@ -576,7 +592,9 @@ def load_model(path, feature_names=FEATURE_NAMES) -> CFModel:
         training_fixture = meta.get('training_fixture_pose')
         if training_fixture is not None:
             training_fixture = FixturePose.from_values(training_fixture, 'training_fixture_pose')
-        extractor = FeatureExtractor(ref, frame, training_fixture=training_fixture)
+        extractor = (FeatureExtractor(ref, frame, training_fixture=training_fixture)
+                     if geometry is None else
+                     ContactGeometryExtractor(geometry, training_fixture=training_fixture))
     except (TypeError, ValueError, KeyError, AttributeError, CFRecognitionError) as err:
         # wrong-typed records in a file whose hash matches (written by hand)
         raise ModelFileError(f'{path}: cannot rebuild the model ({type(err).__name__}: '

@@ -5,6 +5,7 @@ from cf_recognition.training.recipe import (
     BIC,
     DEFAULT,
     EM,
+    GEOMETRY,
     PAPER,
     RECIPES,
     ContactPoses,
@@ -17,6 +18,7 @@ from cf_recognition.training.recipe import (
 )
 from cf_recognition.training.train import RecipeEstimator, fit_classifier, train
 
-__all__ = ['BIC', 'DEFAULT', 'EM', 'PAPER', 'RECIPES', 'ContactPoses', 'CrossValidation',
+__all__ = ['BIC', 'DEFAULT', 'EM', 'GEOMETRY',
+           'PAPER', 'RECIPES', 'ContactPoses', 'CrossValidation',
            'Features', 'Fixed', 'LoadRamp', 'Recipe', 'RecipeEstimator', 'RunOffset',
            'fit_classifier', 'train']

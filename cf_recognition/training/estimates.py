@@ -85,7 +85,8 @@ def next_run_estimate(classifier, X, labels, groups, train_ll, recipe, blocks: d
                 'method': 'the training samples re-classified (no run-to-run offset '
                           'assumed: --wrench-bias-std 0)'}
     std = np.zeros(X.shape[1])
-    std[list(blocks['wrench'])] = offset.wrench_std
+    wrench = list(blocks['wrench'])   # the forces only, for the contact geometry
+    std[wrench] = offset.wrench_std[:len(wrench)]
     rec = np.zeros(truth.shape[0], dtype=np.int64) if groups is None else \
         np.unique(np.asarray(groups), return_inverse=True)[1].ravel()
     # one offset per (recording, CF), scaled by the recordings K holding the CF

@@ -29,10 +29,11 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from cf_recognition.core.contact_geometry import DEFAULT_CAP_M, DEFAULT_RESOLUTION_M
 from cf_recognition.errors import TrainingError
 
 __all__ = ['Recipe', 'EM', 'Features', 'LoadRamp', 'RunOffset', 'ContactPoses', 'CrossValidation',
-           'BIC', 'Fixed', 'DEFAULT', 'PAPER', 'RECIPES', 'DEFAULT_WRENCH_BIAS_STD',
+           'BIC', 'Fixed', 'DEFAULT', 'GEOMETRY', 'PAPER', 'RECIPES', 'DEFAULT_WRENCH_BIAS_STD',
            'DEFAULT_LOAD_RAMP', 'DEFAULT_CONTACT_POSE_SPREAD', 'DEFAULT_REJECTION_QUANTILE',
            'COVARIANCE_TYPES', 'FOLD_SCHEMES', 'CRITERIA', 'STRUCTURES', 'PRIORS', 'step']
 
@@ -43,6 +44,8 @@ CRITERIA = ('csr', 'loglik')
 STRUCTURES = ('joint', 'per_signal')
 PRIORS = ('uniform', 'empirical')
 POSE_FRAMES = ('auto', 'base', 'fixture')
+#: what the features are (Features.kind)
+FEATURE_KINDS = ('paper', 'contact_geometry')
 
 #: default quantile of a CF's own training log-likelihoods below which a sample is unknown
 DEFAULT_REJECTION_QUANTILE = 0.001
@@ -104,18 +107,46 @@ def _choices(values, allowed, what: str) -> tuple:
 # ------------------------------------------------------------------------------- features
 @dataclass(frozen=True)
 class Features:
-    """How samples become features (:class:`cf_recognition.core.features.FeatureExtractor`).
+    """How samples become features.
 
+    kind : 'paper' (the wrench and the tool pose, :class:`cf_recognition.core.features.
+        FeatureExtractor`) or 'contact_geometry' (the object against the stand's planes and
+        the force along their normals, :mod:`cf_recognition.core.contact_geometry`: what the
+        CF fixes and another program of the same CFs does not; needs the stand's pose and the
+        object's geometry; docs/architecture.md, "Contact geometry").
     pose_frame : 'fixture' (relative to the stand), 'base' (the robot's base frame, the paper)
-    or 'auto' (fixture when the training data carries the stand's pose).
+        or 'auto' (fixture when the training data carries the stand's pose); the contact
+        geometry is always relative to the stand.
+    object_sides_m : (3,) the box the tool holds, m (contact_geometry).
+    tool_to_object : (7,) the box's centre and axes in the tool frame, x y z (m) qx qy qz qw.
+    cap_m : a distance beyond this is "far" (contact_geometry).
+    resolution_m : the pose's resolution at the object; the training distances are jittered by
+        it (a distance beyond the cap is exactly the cap, which no density can be fitted to).
     """
 
+    kind: str = 'paper'
     pose_frame: str = 'auto'
+    object_sides_m: tuple[float, ...] = (0.07, 0.07, 0.07)
+    tool_to_object: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
+    cap_m: float = DEFAULT_CAP_M
+    resolution_m: float = DEFAULT_RESOLUTION_M
 
     def __post_init__(self) -> None:
+        if self.kind not in FEATURE_KINDS:
+            raise TrainingError(f'features kind must be one of {FEATURE_KINDS}, got '
+                                f'{self.kind!r}')
         if self.pose_frame not in POSE_FRAMES:
             raise TrainingError(f'pose_frame must be one of {POSE_FRAMES}, got '
                                 f'{self.pose_frame!r}')
+        for name, n in (('object_sides_m', 3), ('tool_to_object', 7)):
+            values = tuple(getattr(self, name))
+            if len(values) != n:
+                raise TrainingError(f'{name} needs {n} numbers, got {len(values)}')
+            object.__setattr__(self, name, tuple(
+                _number(v, name, above=0.0) if name == 'object_sides_m' else _number(v, name)
+                for v in values))
+        _number(self.cap_m, 'cap_m', above=0.0)
+        _number(self.resolution_m, 'resolution_m', 0.0)
 
 
 # -------------------------------------------------------------------------- augmentation
@@ -186,7 +217,8 @@ class RunOffset:
         if not any(self.wrench_std):
             return mix
         std = np.zeros(context.scale.shape[0])
-        std[context.columns('wrench')] = self.wrench_std
+        wrench = context.columns('wrench')   # the forces only, for the contact geometry
+        std[wrench] = self.wrench_std[:len(wrench)]
         add = (std / context.scale) ** 2 * (2.0 / n_recordings)
         return mix.with_added_variance(add if feature is None else add[[feature]])
 
@@ -430,5 +462,11 @@ DEFAULT = Recipe('default', augment=(LoadRamp(),), widen=(RunOffset(), ContactPo
                  selection=CrossValidation())
 #: the paper's model: three full-covariance components per CF, fixed, nothing added or widened
 PAPER = Recipe('paper', selection=Fixed(3, 'full'))
+#: the contact-geometry features (docs/architecture.md, "Contact geometry") under the
+#: default's selection and run-offset widening (on the forces): a contact read by what the CF
+#: fixes, not by where the demonstration held it; no pose to widen, and the loads of another
+#: program the features' forces do not need copies for on the studied programs
+GEOMETRY = Recipe('geometry', features=Features(kind='contact_geometry'),
+                  widen=(RunOffset(),), selection=CrossValidation())
 #: the named recipes (``train --preset``)
-RECIPES = {r.name: r for r in (DEFAULT, PAPER)}
+RECIPES = {r.name: r for r in (DEFAULT, PAPER, GEOMETRY)}

@@ -19,6 +19,14 @@ import time
 import numpy as np
 
 from cf_recognition.core.classifier import CFClassifier
+from cf_recognition.core.contact_geometry import (
+    PROGRAM_FORCE_SCALE,
+    ContactGeometryExtractor,
+    ContactGeometryFeatures,
+    ObjectGeometry,
+    next_program_csr,
+    with_resolution,
+)
 from cf_recognition.core.features import FEATURE_NAMES, FeatureExtractor
 from cf_recognition.core.fixture import FixturePose
 from cf_recognition.core.model_io import CFModel
@@ -27,7 +35,7 @@ from cf_recognition.core.smoothing import mean_dwell_time_s
 from cf_recognition.errors import DatasetError, NotFittedError, TrainingError
 from cf_recognition.names import OTHER
 from cf_recognition.training.fit import fit_mixtures
-from cf_recognition.training.recipe import DEFAULT, CrossValidation, Recipe
+from cf_recognition.training.recipe import DEFAULT, CrossValidation, Features, Recipe
 
 __all__ = ['train', 'fit_classifier', 'RecipeEstimator', 'fitted_extractor',
            'estimate_sample_rate_hz', 'dwell_time_s', 'NOMINAL_SAMPLE_RATE_HZ']
@@ -59,9 +67,33 @@ def dwell_time_s(dataset, sample_rate_hz: float | None) -> float | None:
                                    ignore=(OTHER,)))
 
 
-def fitted_extractor(dataset, pose_frame: str = 'auto') -> FeatureExtractor:
-    """The feature extractor for a training set: reference = its mean orientation, in the
-    fixture frame when asked (or, with 'auto', when the dataset carries fixture poses)."""
+def geometry_extractor(dataset, features: Features) -> ContactGeometryExtractor:
+    """The contact-geometry extractor of ``features`` for a training set, checked against its
+    poses (GeometryError when the stated object cannot fit them)."""
+    fixture = dataset.fixture
+    if fixture is None:
+        raise DatasetError('the contact-geometry features need the stand\'s pose: the bags '
+                           'carry no fixture pose (no /sim/fixture_pose topic): give it with '
+                           '--fixture-pose')
+    fp, fq = fixture
+    t = features.tool_to_object
+    s = features.object_sides_m
+    geometry = ContactGeometryFeatures(
+        ObjectGeometry((s[0], s[1], s[2]), (t[0], t[1], t[2]), (t[3], t[4], t[5], t[6])),
+        cap_m=features.cap_m)
+    geometry.check_fits(dataset.position, dataset.quaternion, fp, fq, where='the training bags')
+    single = np.all(fp == fp[0]) and np.all(fq == fq[0])
+    return ContactGeometryExtractor(
+        geometry, training_fixture=FixturePose.from_values(np.concatenate([fp[0], fq[0]]))
+        if single else None)
+
+
+def fitted_extractor(dataset, pose_frame: str = 'auto', features: Features | None = None):
+    """The feature extractor for a training set: with ``features.kind`` 'contact_geometry'
+    :func:`geometry_extractor`; else reference = its mean orientation, in the fixture frame
+    when asked (or, with 'auto', when the dataset carries fixture poses)."""
+    if features is not None and features.kind == 'contact_geometry':
+        return geometry_extractor(dataset, features)
     fixture = dataset.fixture
     frame = pose_frame if pose_frame != 'auto' else ('fixture' if fixture else 'base')
     if frame == 'base':
@@ -142,18 +174,31 @@ def train(dataset, recipe: Recipe = DEFAULT, metadata: dict | None = None
     components, a single CF, ...) and DatasetError (a fixture frame without fixture poses).
     """
     t0 = time.perf_counter()
-    extractor = fitted_extractor(dataset, recipe.features.pose_frame)
+    extractor = fitted_extractor(dataset, recipe.features.pose_frame, recipe.features)
     X = dataset.features(extractor)
     t1 = time.perf_counter()
     rate = estimate_sample_rate_hz(dataset.stamps_ns, dataset.source)
+    geometric = recipe.features.kind == 'contact_geometry'
+    # the contact geometry's distances as the pose resolves them (beyond the cap exactly the
+    # cap, which no density can be fitted to)
+    X_fit = (with_resolution(X, extractor.blocks['distance'], recipe.features.resolution_m,
+                             recipe.seed) if geometric else X)
     try:
-        classifier = fit_classifier(X, dataset.labels, dataset.source, recipe, extractor.blocks,
-                                    rate or NOMINAL_SAMPLE_RATE_HZ)
+        classifier = fit_classifier(X_fit, dataset.labels, dataset.source, recipe,
+                                    extractor.blocks, rate or NOMINAL_SAMPLE_RATE_HZ)
     except TrainingError as err:
         hint = ' (--components sets n_components)' if 'n_components' in str(err) else ''
         raise TrainingError(f'{err}{hint}') from err
     t2 = time.perf_counter()
     meta = {'sample_rate_hz': rate, 'dwell_time_s': dwell_time_s(dataset, rate),
             **dict(metadata or {}), 'recipe': recipe.to_dict()}
+    if geometric:
+        offset = recipe.step('run_offset')
+        known = np.isin(dataset.labels, classifier.labels_)
+        meta['next_program_csr'] = next_program_csr(
+            classifier, X[known], dataset.labels[known], dataset.source[known],
+            extractor.blocks['force'], PROGRAM_FORCE_SCALE,
+            offset.wrench_std[0] if offset is not None else 0.0, seed=recipe.seed)
+        meta['next_program_force_scale'] = list(PROGRAM_FORCE_SCALE)
     return (CFModel(classifier=classifier, extractor=extractor, metadata=meta),
             {'features_s': t1 - t0, 'fit_s': t2 - t1})

@@ -1,6 +1,6 @@
 # Two commands from a fresh clone (nothing installed but Python 3.11 and gcc):
 #   make demo   the main job end to end on the embedded default (ROS 2 Jazzy wheels)
-#   make test   lint (ruff, mypy on the core), then the test suite
+#   make test   lint (ruff, mypy on the core and the training layer, no figures in code), then the test suite
 PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
@@ -40,6 +40,7 @@ $(INDEX): $(STAMP) resource/cf_recognition $(SHARE_FILES) Makefile
 # ruff.toml configures ruff, setup.cfg's [mypy] section mypy (cf_recognition/core)
 lint: venv
 	$(VENV)/bin/ruff check cf_recognition cf_sim_bridge test bench
+	bash .ci/no_figures_in_code
 	$(VENV)/bin/mypy
 
 test: lint

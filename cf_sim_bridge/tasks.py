@@ -36,7 +36,7 @@ says who drives it:
   script, and the experiment is repeated: the same program each time, so the set-points, gaps,
   tilts, durations and forces are the script's in every run. What differs between runs is
   hardware and physics: the robot's pose repeatability (+-0.05 mm, the LWR 4+ data sheet), the
-  friction of the same surfaces (+-10 % around 0.4, as repeated friction tests of one pair
+  friction of the same surfaces (0.4 +- 0.04, as repeated friction tests of one pair
   spread), the FRI's sensor errors (``fri``: per-run torque-sensor offsets, noise) and the
   contact dynamics. Nothing wanders, no hand is on the tool (``PROGRAMMED_VARIATION``).
 * ``guided``: an operator demonstrates the task by hand (hand guidance, a realistic extra on a
@@ -45,21 +45,21 @@ says who drives it:
 A guided run has two kinds of variation:
 
 * Between runs, small: the corner is the same bolted stand (at most 0.2 mm per axis), the
-  demonstrator reaches the same poses to about +-5 % of each tilt angle, presses 0.85-1.2 times
-  as hard overall (and +-8 % per waypoint), leaves gaps of 0.9-1.1 times the script's (aims
-  at the same spots), moves and holds for 0.75-1.35 / 0.8-1.25 times the script's durations,
-  and the friction of the same surfaces differs a little (0.3-0.5).
+  demonstrator reaches the same poses to about 0.95-1.05 times each tilt angle, presses
+  0.85-1.2 times as hard overall (and 0.92-1.08 times per waypoint), leaves gaps of 0.9-1.1
+  times the script's (aims at the same spots), moves and holds for 0.75-1.35 / 0.8-1.25 times
+  the script's durations, and the friction of the same surfaces differs a little (0.3-0.5).
 * Within each hold, the hand wanders (``Wander``): it never holds still the way a script does.
   Smooth, deterministic from the seed, a sum of ``wander_terms`` sinusoids per signal with
   random phases and periods drawn log-uniformly in ``wander_period_s`` (0.4-3 s), scaled so
-  that each hold's wander peaks at (99.9 % of) its bound, never beyond:
+  that each hold's wander peaks at (0.999 of) its bound, never beyond:
 
-  - the press force of every pressed plane: +-35 % of its set-point (the set-point moves along
+  - the press force of every pressed plane: 0.65-1.35 times its set-point (the set-point moves along
     the plane's normal by that fraction of F/K; K the controller's stiffness). The force never
-    falls below 65 % of the set-point, so a contact is never lost;
+    falls below 0.65 of the set-point, so a contact is never lost;
   - sliding along the pressed planes where the CF allows it: along every world axis whose plane
     is at a gap (such an axis is tangential to every pressed plane, since the planes are
-    orthogonal), by at most min(30 % of that gap, 15 mm). In 3f-3f nothing slides. Friction
+    orthogonal), by at most min(0.3 of that gap, 15 mm). In 3f-3f nothing slides. Friction
     makes it stick-slip: the cube follows less than the set-point does;
   - tilt wobble only where it cannot change the CF, found from the cube's geometry at the
     nominal pose: free space (any axis, about the cube centre); a vertex on one plane (the two
@@ -70,13 +70,13 @@ A guided run has two kinds of variation:
     1.7 N m, well above what a face contact can hold (F times half the side, about 0.5 N m at
     15 N), so it would tip the cube. At most 2 deg per axis, less if a vertex near a plane
     would come within half its height margin, or the wobble would move any vertex by more
-    than 15 % of a gap.
+    than 0.15 of a gap.
 
   Holds shorter than ``wander_full_hold_s`` (2 s) wander proportionally less (a brief touch),
   and no signal changes faster than ``wander_speed_max_m_s`` (0.08 m/s per axis) or
   ``wander_turn_rate_max_rad_s`` (0.3 rad/s per axis): its amplitude is lowered instead.
-  Together a vertex never comes closer to a plane at a gap than 55 % of that gap. The wander is
-  blended in over the first and out over the last ``wander_blend_s`` (at most 30 % of the hold)
+  Together a vertex never comes closer to a plane at a gap than 0.55 of that gap. The wander is
+  blended in over the first and out over the last ``wander_blend_s`` (at most 0.3 of the hold)
   with the minimum-jerk profile, so every move starts and ends at rest on the nominal pose and
   the labels of the moves are those of the scripted path.
 
@@ -144,7 +144,7 @@ GUIDED_VARIATION: dict[str, object] = {
     # curve through a CF's pose (in v-f slide x, y and tilt are coupled by the pinned vertex)
     'wander_period_s': [0.4, 3.0],
     'wander_terms': 5,
-    'wander_blend_s': 0.6,                   # blend in/out (minimum jerk), <= 30 % of the hold
+    'wander_blend_s': 0.6,                   # blend in/out (minimum jerk), <= 0.3 of the hold
     # a hold shorter than this is a brief touch: every bound above shrinks by hold / this (a
     # full wander ramped in within a fraction of a second would shake a short hold loose)
     'wander_full_hold_s': 2.0,
@@ -184,9 +184,9 @@ PROGRAMMED_VARIATION: dict[str, object] = {
     'hold_scale': [1.0, 1.0],
     'force_scale': [1.0, 1.0],
     'force_jitter': 0.0,
-    # the same surfaces: the friction coefficient of one material pair varies by about +-10 %
-    # between repeated tests (Blau, "The significance and use of the friction coefficient",
-    # Tribology International 34, 2001), around the guided range's middle (0.4)
+    # the same surfaces: the friction coefficient of one material pair varies by about
+    # +-0.1 of itself between repeated tests (Blau, "The significance and use of the friction
+    # coefficient", Tribology International 34, 2001), around the guided range's middle (0.4)
     'friction': [0.36, 0.44],
     # a program holds its set-point: no hand wanders, none is on the tool
     'wander_force_fraction': 0.0,
@@ -740,7 +740,7 @@ def _sinusoids(rng: np.random.Generator, n_terms: int, period_s) -> list:
 def _scaled_to_peak(terms: list, bound: float, tau_s: np.ndarray, blend: np.ndarray,
                     speed_max: float) -> list:
     """The terms scaled so that max |b(t) sum(...)| over the hold's grid tau_s (2 ms steps) is
-    99.9 % of ``bound``: every hold reaches its bound whatever the phases, and between grid
+    0.999 of ``bound``: every hold reaches its bound whatever the phases, and between grid
     points a sum of periods >= 0.4 s overshoots the grid's peak by < 2e-4 of it. Then, if the
     signal would change faster than ``speed_max`` (per s), scaled down to that speed."""
     if bound <= 0.0 or not terms:

@@ -76,6 +76,15 @@ def fit_fixture_model(path, labels, seed: int, stand: FixturePose):
                                path)
 
 
+def _drain(peer: Peer, quiet_s: float = 0.5, limit_s: float = 5.0) -> None:
+    """Spin until no new answer has come for ``quiet_s`` (at most ``limit_s``)."""
+    deadline = time.monotonic() + limit_s
+    count = -1
+    while count != len(peer.cfs) and time.monotonic() < deadline:
+        count = len(peer.cfs)
+        peer.spin_until(lambda: len(peer.cfs) > count, timeout_s=quiet_s)
+
+
 def _predict(path, stream: Stream, stand: FixturePose) -> list[str]:
     model = model_io.load_model(path)
     return list(model.classifier.predict(model.extractor.transform(
@@ -117,7 +126,9 @@ def test_a_node_without_a_stand_pose_assumes_the_training_stand_then_takes_a_lat
         diag = peer.latest_diagnostics(lambda s: 'training stand' in s.message)
         assert diag['level'] == b'\x01'
         assert diag['fixture_source'] == 'training stand' and diag['fixture_assumed'] == 'True'
-        # the answers are the training stand's
+        # the answers are the training stand's (once the answers to the samples sent while
+        # waiting have all arrived: feed counts the answers that come after it starts)
+        _drain(peer)
         later = START_NS + 10_000_000_000
         assert peer.feed(stream, range(len(stream)), start_ns=later) == at_home
         assert stamped and stamped[-1].name[0] == at_home[-1]

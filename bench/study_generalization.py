@@ -24,7 +24,10 @@ B run, none of them a training run of any pair. Methods, all on the same feature
   and without any of it (single-Gaussian Bayes, ``--components 1 --wrench-bias-std 0
   --load-ramp 0 --contact-pose-spread 0``);
 * ``SGB``: stochastic gradient boosting (``core.baselines.SGB``, scikit-learn);
-* ``default + hmm``: the default model with the sticky-HMM filter (``--smoothing hmm``).
+* ``default + hmm``: the default model with the sticky-HMM filter (``--smoothing hmm``);
+* ``--preset geometry``: the contact-geometry features (``core.contact_geometry``, the
+  simulator's cube as train's defaults state it) under the default's selection and run-offset
+  widening.
 
 It prints median / worst CSR per method, demos and test task; the 3-demo minus 1-demo CSR of
 the same test run; the ``cv_csr`` and the expected CSR on a repeat (``next_run_csr``) that
@@ -33,7 +36,7 @@ training time (bag reading included) beside scikit-learn's fit time of the paper
 Nothing is chosen on these runs: selection inside ``train`` sees only the training bags.
 
     nice .venv/bin/python bench/study_generalization.py [--cache DIR] [--pairs 8]
-        [--seed-base 100[,B2,...]] [--motion programmed|guided]
+        [--seed-base 100[,B2,...]] [--motion programmed|guided] [--methods NAME,...]
 
 Seeds (none used elsewhere in the repository): with ``--seed-base`` B (default 100), training
 runs A B+1..B+8, test runs A B+11..B+18 and B B+21..B+28; pair p trains on A B+p (1 demo) or
@@ -111,6 +114,10 @@ def main() -> int:
     parser.add_argument('--motion', choices=('programmed', 'guided'), default=None,
                         help="the simulator's motion (default: the tasks', programmed); use "
                              'a --cache of its own per motion')
+    parser.add_argument('--methods', default=None,
+                        type=lambda text: [m.strip() for m in text.split(',') if m.strip()],
+                        help='only these rows, comma-separated (default: every row); '
+                             "'default' is always trained")
     args = parser.parse_args()
 
     from threadpoolctl import threadpool_limits
@@ -118,7 +125,7 @@ def main() -> int:
     from cf_recognition.cli.evaluator import predict_dataset
     from cf_recognition.core.baselines import SGB
     from cf_recognition.io.dataset import load_dataset
-    from cf_recognition.training import DEFAULT, PAPER, CrossValidation, Fixed, train
+    from cf_recognition.training import DEFAULT, GEOMETRY, PAPER, CrossValidation, Fixed, train
     from cf_recognition.training.train import fitted_extractor
 
     n = args.pairs
@@ -147,7 +154,18 @@ def main() -> int:
         '--preset paper': PAPER,
         '--components 1': DEFAULT.replace(selection=Fixed(1)),
         'single-Gaussian Bayes': PAPER.replace(selection=Fixed(1)),
+        '--preset geometry': GEOMETRY,
     }
+    order = ['default', '--contact-pose-spread 0', '--load-ramp 0', '--wrench-bias-std 0',
+             '--cv-folds recordings', 'default, loglik',
+             'default + tied, spherical', '--preset paper', '--components 1',
+             'single-Gaussian Bayes', 'SGB', 'default + hmm', '--preset geometry']
+    if args.methods is not None:
+        unknown = set(args.methods) - set(order)
+        if unknown:
+            parser.error(f'unknown --methods {sorted(unknown)}; choose from {order}')
+        order = [m for m in order if m == 'default' or m in args.methods]
+        methods = {name: recipe for name, recipe in methods.items() if name in order}
     rows = collections.defaultdict(list)       # (method, demos, task) -> [csr]
     by_run = {}                                # (method, demos, task, pair) -> csr
     cv_vs = collections.defaultdict(list)      # (method, demos, task) -> [cv - held-out]
@@ -208,6 +226,8 @@ def main() -> int:
                         sk_times[demos].append(time.perf_counter() - t1)
                     except ImportError:
                         pass
+            if 'SGB' not in order:
+                continue
             # SGB on the same features as the default model
             data = dataset(bags)
             fe = fitted_extractor(data)
@@ -219,10 +239,6 @@ def main() -> int:
                 by_run[('SGB', demos, task, pair)] = value
         print(f'  pair {pairs.index(pair) + 1}/{len(pairs)} done', file=sys.stderr, flush=True)
 
-    order = ['default', '--contact-pose-spread 0', '--load-ramp 0', '--wrench-bias-std 0',
-             '--cv-folds recordings', 'default, loglik',
-             'default + tied, spherical', '--preset paper', '--components 1',
-             'single-Gaussian Bayes', 'SGB', 'default + hmm']
     print(f'CSR on held-out runs, median / worst over {len(pairs)} pairs (%)')
     print(f'{"train":<48} {"demos":>5}  {"task A":>15}  {"task B":>15}')
     for name in order:

@@ -17,7 +17,9 @@ logsumexp) vs scikit-learn ``score_samples`` of each of the 7 models, medians ov
 Both libraries run with BLAS limited to one thread (threadpoolctl) for fairness: on this
 2-core machine OpenBLAS with 2 threads makes this small algebra several times slower.
 
-Usage: bench/bench_gmm.py [--quick] [--repeats R]
+Usage: bench/bench_gmm.py [--quick] [--repeats R] [--docs]
+
+``--docs`` writes the tables into docs/benchmarks.md (section ``bench-gmm``).
 """
 from __future__ import annotations
 
@@ -184,6 +186,8 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--quick', action='store_true',
                         help='N in 1k, 10k only, fewer repeats and calls (about 20 s)')
+    parser.add_argument('--docs', action='store_true',
+                        help="write the tables into docs/benchmarks.md (section 'bench-gmm')")
     parser.add_argument('--repeats', type=int, default=None,
                         help='repeats per fit row (default 5 for N <= 10k, 3 for 100k; '
                              'quick: 3)')
@@ -214,7 +218,7 @@ def main(argv=None) -> int:
         blas = ', '.join(f'{i["internal_api"]}:{i["num_threads"]}' for i in threadpool_info())
         print(f'# BLAS/OpenMP limited to 1 thread for BOTH libraries (threadpoolctl): {blas}')
         print_fit_header()
-        bench_fits(sizes, repeats_for, sk_mixture)
+        fit_rows = bench_fits(sizes, repeats_for, sk_mixture)
         print()
         print('# single-sample latency, 7 CFs x 3 components, 12-D (median per call)')
         ours, sk_us, agree = bench_latency(calls, sk_mixture)
@@ -231,7 +235,34 @@ def main(argv=None) -> int:
             print(f'{"RecognitionPipeline.step, smoothing=" + smoothing:44} '
                   f'{steps[smoothing]:8.1f} us   ratio to the two calls '
                   f'{steps[smoothing] / steps["floor"]:.2f}')
+    if args.docs:
+        write_docs(sk_version, blas, fit_rows, ours, sk_us, agree, steps)
     return 0
+
+
+def write_docs(sk_version, blas, fit_rows, ours, sk_us, agree, steps) -> None:
+    from results_page import markdown_table, write_section
+    fits = markdown_table(
+        ['covariance', 'N per class', 'ours s', 'scikit-learn s', 'ratio', 'ours LL',
+         'scikit-learn LL', 'iterations ours / sklearn', 'repeats'],
+        [[cov, n, f'{ot:.4f}', f'{st:.4f}', f'{ot / st:.2f}', f'{oll:.5f}', f'{sll:.5f}',
+          f'{oit:.1f} / {sit:.1f}', reps]
+         for cov, n, ot, st, oll, sll, oit, sit, _oc, _sc, reps in fit_rows])
+    latency = markdown_table(
+        ['single sample, 7 CFs x 3 components, 12-D', 'median us'],
+        [['ours, joint/full (log_likelihoods_one)', f'{ours["joint"]:.1f}'],
+         ['ours, per_signal (log_likelihoods_one)', f'{ours["per_signal"]:.1f}'],
+         [f'scikit-learn {sk_version} score_samples x 7 models', f'{sk_us:.1f}'],
+         ['transform_one + log_likelihoods_one (the node\'s path)', f'{steps["floor"]:.1f}'],
+         ['RecognitionPipeline.step, smoothing none', f'{steps["none"]:.1f}'],
+         ['RecognitionPipeline.step, smoothing hmm', f'{steps["hmm"]:.1f}']])
+    body = (f'EM fits of 7 classes (median over repeats, both libraries with BLAS at one thread: '
+            f'{blas}); LL is the mean final log-likelihood per sample.\n\n{fits}\n'
+            f'Ratio ours / scikit-learn for one sample: {ours["joint"] / sk_us:.3f}; the two '
+            f'paths agree to {agree:.1e} in log-likelihood.\n\n{latency}')
+    path = write_section('benchmarks', 'bench-gmm',
+                         'Scoring and fitting against scikit-learn (`bench/bench_gmm.py`)', body)
+    print(f'# wrote {path}')
 
 
 if __name__ == '__main__':

@@ -72,6 +72,22 @@ def rclpy_context(ros_domain_id):
         rclpy.try_shutdown(context=context)
 
 
+@pytest.fixture
+def harness(rclpy_context):
+    """Start recognizer nodes in this process (``test_recognizer_node.start``): call it with a
+    model path and parameters; every node started is closed after the test."""
+    from test_recognizer_node import start
+    made = []
+
+    def make(model_path, **params):
+        peer = start(rclpy_context, model_path, **params)
+        made.append(peer)
+        return peer
+    yield make
+    for peer in made:
+        peer.close()
+
+
 @pytest.fixture(scope='session')
 def bag(tmp_path_factory):
     """One small training bag of three CFs (free space between two contacts) for the tests of

@@ -243,19 +243,6 @@ def start(context, model_path: Path, **params) -> Peer:
     return peer
 
 
-@pytest.fixture
-def harness(rclpy_context):
-    made: list[Peer] = []
-
-    def make(model_path: Path, **params) -> Peer:
-        peer = start(rclpy_context, model_path, **params)
-        made.append(peer)
-        return peer
-    yield make
-    for peer in made:
-        peer.close()
-
-
 # ------------------------------------------------------------------------------------ tests
 @pytest.mark.parametrize('frame_id', ['', 'a', 'tool', 'base_link', 'tool0_frame'])
 def test_serialized_inputs_read_like_the_messages(frame_id):

@@ -21,7 +21,6 @@ from test_recognizer_node import (  # noqa: E402
     START_NS,
     fit_and_save,
     offline,
-    start,
     synthetic_stream,
 )
 
@@ -38,19 +37,6 @@ def model_a(tmp_path_factory):
 @pytest.fixture(scope='module')
 def stream():
     return synthetic_stream(LABELS_A, 6, 4, seed=11)
-
-
-@pytest.fixture
-def peers(rclpy_context):
-    made = []
-
-    def make(model_path, **params):
-        peer = start(rclpy_context, model_path, **params)
-        made.append(peer)
-        return peer
-    yield make
-    for peer in made:
-        peer.close()
 
 
 def _collect(peer, topic: str) -> list[JointState]:
@@ -77,10 +63,10 @@ def test_named_values_deserialize_to_the_joint_state(names, frame_id):
     assert store.serialize_cdr(back, 'sensor_msgs/msg/JointState') == raw
 
 
-def test_numeric_outputs_carry_the_values_names_and_stamp_of_each_sample(peers, model_a,
+def test_numeric_outputs_carry_the_values_names_and_stamp_of_each_sample(harness, model_a,
                                                                          stream):
     predicted, log_likelihoods, model = offline(model_a, stream)
-    peer = peers(model_a)
+    peer = harness(model_a)
     posterior = _collect(peer, 'posterior_values')
     scores = _collect(peer, 'log_likelihood_values')
     winners = _collect(peer, 'contact_formation_stamped')
@@ -103,10 +89,10 @@ def test_numeric_outputs_carry_the_values_names_and_stamp_of_each_sample(peers, 
         assert winners[i].position[0] == labels.index(predicted[i])
 
 
-def test_the_status_is_read_without_side_effects(peers, model_a, stream):
+def test_the_status_is_read_without_side_effects(harness, model_a, stream):
     """Asking for the status does not restart the rate window: the report after it still
     counts the samples before it (the published report alone moves the window on)."""
-    peer = peers(model_a, diagnostics_period_s=60.0)
+    peer = harness(model_a, diagnostics_period_s=60.0)
     node = peer.node
     peer.feed(stream, range(len(stream)))
     first = node.diagnostic_status()
@@ -123,11 +109,11 @@ def test_the_status_is_read_without_side_effects(peers, model_a, stream):
 
 
 @pytest.mark.parametrize('bad_dwell', ['abc', -1.0, [1.0, 2.0]])
-def test_a_pipeline_the_model_cannot_run_is_refused_and_the_node_goes_on(peers, model_a,
+def test_a_pipeline_the_model_cannot_run_is_refused_and_the_node_goes_on(harness, model_a,
                                                                         stream, bad_dwell):
     """A model whose metadata holds a dwell time the HMM cannot take: switching smoothing to
     hmm, or dwell_time_s to 0 (= the model's) while hmm is on, is refused with the reason."""
-    peer = peers(model_a, smoothing='hmm', dwell_time_s=0.5)
+    peer = harness(model_a, smoothing='hmm', dwell_time_s=0.5)
     node = peer.node
     node.engine.model.metadata['dwell_time_s'] = bad_dwell
     (result,) = node.set_parameters([Parameter('dwell_time_s', value=0.0)])
@@ -144,9 +130,9 @@ def test_a_pipeline_the_model_cannot_run_is_refused_and_the_node_goes_on(peers, 
     assert peer.feed(stream, range(3)) == list(predicted[:3])
 
 
-def test_the_readable_outputs_stay_beside_the_numeric_ones(peers, model_a):
+def test_the_readable_outputs_stay_beside_the_numeric_ones(harness, model_a):
     """Every output topic of the previous release is still offered, with its type."""
-    node = peers(model_a).node
+    node = harness(model_a).node
     offered = dict(node.get_publisher_names_and_types_by_node('recognizer', '/'))
     assert {name: offered.get(name) for name in (
         '/recognizer/contact_formation', '/recognizer/log_likelihoods', '/recognizer/posterior',

@@ -6,7 +6,7 @@ import pytest
 
 rclpy = pytest.importorskip('rclpy')
 from rclpy.parameter import Parameter  # noqa: E402
-from test_recognizer_node import START_NS, harness, models, stream_a  # noqa: E402,F401
+from test_recognizer_node import START_NS, models, stream_a  # noqa: E402,F401
 
 from cf_recognition.core import model_io  # noqa: E402
 from cf_recognition.core.pairing import sample_poses  # noqa: E402

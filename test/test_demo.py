@@ -57,7 +57,8 @@ def test_quick_demo_recognises_live_and_every_process_exits(tmp_path, ros_domain
 
 
 def test_ctrl_c_stops_every_process_and_keeps_the_bag_readable(tmp_path, ros_domain_id):
-    proc = _demo(tmp_path / 'demo')
+    # one demonstration: this test is about stopping, not about the model
+    proc = _demo(tmp_path / 'demo', '--train-seeds', '1')
     deadline = time.monotonic() + 180
     seen = []
     for line in proc.stdout:  # wait until the live phase has scored 100 samples

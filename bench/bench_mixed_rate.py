@@ -25,6 +25,9 @@ from cf_recognition.core import model_io
 from cf_recognition.errors import DatasetError
 from cf_recognition.io.dataset import load_dataset
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import results_page as docs  # noqa: E402
+
 TRAIN_SEEDS = (1511, 1512)
 TEST_SEEDS = (1513, 1514, 1515)
 MIXED = ['--wrench-rate-hz', '1000', '--pose-rate-hz', '250', '--independent-stamps',
@@ -60,7 +63,9 @@ def score(model, bag: Path, pairing: str, tolerance_s: float) -> tuple:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--work', type=Path, default=None, help='keep the bags here')
+    docs.add_docs_argument(parser, 'benchmarks')
     args = parser.parse_args()
+    printed_out = docs.capture_stdout() if args.docs else None
     work = args.work or Path(tempfile.mkdtemp(prefix='cf_mixed_rate_'))
     work.mkdir(parents=True, exist_ok=True)
     train = [simulate(work, f'train_{s}', s) for s in TRAIN_SEEDS]
@@ -98,6 +103,10 @@ def main() -> int:
         agree = [r[3] for r in rows]
         print(f'| {name} | {label} | {np.median(share):.2f} ({min(share):.2f}) | '
               f'{np.median(agree):.2f} ({min(agree):.2f}) |')
+    if printed_out is not None:
+        docs.write_section('benchmarks', docs.section_name('bench-mixed-rate'),
+                           'Mixed-rate streams (`bench/bench_mixed_rate.py`)',
+                           docs.printed(printed_out.getvalue()))
     return 0
 
 

@@ -46,6 +46,9 @@ from cf_recognition.cli.evaluator import predict_dataset  # noqa: E402
 from cf_recognition.core.model_io import load_model  # noqa: E402
 from cf_recognition.io.dataset import load_recording  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import results_page as docs  # noqa: E402
+
 PAIR_TOLERANCE_S = 0.0005     # the recognizer's default pair_tolerance_s
 QUIET_S = 2.0                 # after play exits, wait this long without a decision
 
@@ -148,7 +151,9 @@ def main() -> int:
     parser.add_argument('--model', type=Path)
     parser.add_argument('--rates', type=float, nargs='+', default=[1.0, 5.0])
     parser.add_argument('--out', type=Path, default=None)
+    docs.add_docs_argument(parser, 'benchmarks')
     args = parser.parse_args()
+    printed_out = docs.capture_stdout() if args.docs else None
     out = args.out or Path(tempfile.mkdtemp(prefix='bench_play_'))
     out.mkdir(parents=True, exist_ok=True)
     if (args.bag is None) != (args.model is None):
@@ -176,6 +181,13 @@ def main() -> int:
               f'{result["recognizer"].get("invalid", "?"):>7} '
               f'{result["wall_s"]:>7.1f}  {first}', flush=True)
     print(f'logs in {out}')
+    if printed_out is not None:
+        rates = None if args.rates == [1.0, 5.0] else 'rates-' + '-'.join(
+            f'{r:g}' for r in args.rates)
+        name = docs.section_name('bench-play', None if args.bag is None else 'bag', rates)
+        docs.write_section('benchmarks', name,
+                           'Playing a bag into the live node (`bench/bench_play.py`)',
+                           docs.fenced(printed_out.getvalue()))
     return 0
 
 

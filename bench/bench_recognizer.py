@@ -57,6 +57,9 @@ from std_msgs.msg import String  # noqa: E402
 from cf_recognition.io.cdr import header_stamp_ns, split_ns  # noqa: E402
 from cf_recognition.ros.ros_convert import pose_stamped, wrench_stamped  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import results_page as docs  # noqa: E402
+
 CLK_TCK = os.sysconf('SC_CLK_TCK')
 #: subscription depth of relay and recognizer alike (the recognizer's qos_depth)
 QOS_DEPTH = 100
@@ -323,7 +326,9 @@ def main() -> int:
                         help="the recognizer's pairing parameter (default exact)")
     parser.add_argument('--sink', type=Path, help=argparse.SUPPRESS)
     parser.add_argument('--sink-ll', action='store_true', help=argparse.SUPPRESS)
+    docs.add_docs_argument(parser, 'benchmarks')
     args = parser.parse_args()
+    printed_out = docs.capture_stdout() if args.docs else None
     if args.relay:
         return run_relay()
     if args.sink:
@@ -390,6 +395,18 @@ def main() -> int:
               f'(target <= +0.2 ms at p50); lost {rec["lost"]} of {rec["sent"]} (target 0 at '
               f'1 kHz); CPU {rec["cpu_pct"]:.1f} % of a core (relay {relay["cpu_pct"]:.1f} %; '
               'target <= 10 % at 100 Hz)')
+    if printed_out is not None:
+        rates = None if args.rates == [100.0, 1000.0] else 'rates-' + '-'.join(
+            f'{r:g}' for r in args.rates)
+        name = docs.section_name(
+            'bench-recognizer', None if args.model is None else 'model', rates,
+            None if args.pairing == 'exact' else args.pairing,
+            None if args.pose_every == 1 else f'pose-every{args.pose_every}',
+            'own-clocks' if args.own_clocks else None,
+            'stamps-from-ll' if args.stamps_from_ll else None)
+        docs.write_section('benchmarks', name,
+                           'Recognizer latency and CPU (`bench/bench_recognizer.py`)',
+                           docs.fenced(printed_out.getvalue()))
     return 0
 
 

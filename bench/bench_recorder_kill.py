@@ -42,6 +42,9 @@ from rosbags.highlevel import AnyReader
 from cf_recognition.io.bagio import TYPESTORE
 from cf_recognition.io.reindex import reindex
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import results_page as docs  # noqa: E402
+
 
 def _stamp_ns(header) -> int:
     return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
@@ -94,7 +97,9 @@ def main() -> int:
     parser.add_argument('--min-s', type=float, default=1.5, help='earliest kill after match')
     parser.add_argument('--max-s', type=float, default=8.0, help='latest kill after match')
     parser.add_argument('--storage', default='mcap', choices=['mcap', 'sqlite3'])
+    docs.add_docs_argument(parser, 'benchmarks')
     args = parser.parse_args()
+    printed_out = docs.capture_stdout() if args.docs else None
     rng = np.random.default_rng(args.seed)
     work = Path(tempfile.mkdtemp(prefix='cf_kill_bench_'))
     env = os.environ.copy()
@@ -185,6 +190,11 @@ def main() -> int:
     print(f'messages of the last second before the kill also recovered: median '
           f'{100 * statistics.median(late):.1f} %, worst {100 * min(late):.1f} %')
     print(f'(files in {work})')
+    if printed_out is not None:
+        name = docs.section_name('bench-recorder-kill',
+                                 None if args.storage == 'mcap' else args.storage)
+        docs.write_section('benchmarks', name, 'Killed recorder (`bench/bench_recorder_kill.py`)',
+                           docs.printed(printed_out.getvalue()))
     return 0 if sum(lost) == 0 else 1
 
 

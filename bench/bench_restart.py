@@ -39,6 +39,9 @@ from std_msgs.msg import String
 from cf_recognition.io.dataset import load_dataset
 from cf_recognition.ros.ros_convert import pose_stamped, wrench_stamped
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import results_page as docs  # noqa: E402
+
 PERIOD_NS = 10_000_000
 
 
@@ -94,7 +97,9 @@ class Driver:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--cycles', type=int, default=5)
+    docs.add_docs_argument(parser, 'benchmarks')
     args = parser.parse_args()
+    printed_out = docs.capture_stdout() if args.docs else None
     work = Path(tempfile.mkdtemp(prefix='cf_restart_'))
     cli('simulate', '--task', 'short', '--seed', '1516', '--out', str(work / 'train'),
         '--no-progress')
@@ -185,6 +190,10 @@ def main() -> int:
     if jump_s:
         print(f'| driver restarted (stamps 100 s back, no pause): output resumes after | '
               f'{statistics.median(jump_s):.3f} | {max(jump_s):.3f} | 1 |')
+    if printed_out is not None:
+        docs.write_section('benchmarks', docs.section_name('bench-restart'),
+                           'Restarts (`bench/bench_restart.py`)',
+                           docs.printed(printed_out.getvalue()))
     return 0
 
 

@@ -31,6 +31,9 @@ from std_msgs.msg import String
 
 from cf_recognition.ros.ros_convert import pose_stamped, wrench_stamped
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import results_page as docs  # noqa: E402
+
 HERE = Path(__file__).resolve().parent
 
 
@@ -52,7 +55,9 @@ def main() -> int:
     parser.add_argument('--rate', type=float, default=1000.0)
     parser.add_argument('--every-s', type=float, default=60.0)
     parser.add_argument('--model', type=Path, default=None)
+    docs.add_docs_argument(parser, 'benchmarks')
     args = parser.parse_args()
+    printed_out = docs.capture_stdout() if args.docs else None
     sys.path.insert(0, str(HERE))
     from bench_recognizer import synthetic_model
     work = Path(tempfile.mkdtemp(prefix='cf_soak_'))
@@ -143,6 +148,11 @@ def main() -> int:
     print(f'lost: recognizer {sent - counts["cf"]} of {sent} '
           f'({100.0 * (sent - counts["cf"]) / max(sent, 1):.3f} %), relay floor '
           f'{sent - counts["relay"]} ({100.0 * (sent - counts["relay"]) / max(sent, 1):.3f} %)')
+    if printed_out is not None:
+        name = docs.section_name('bench-soak', None if args.rate == 1000.0 else f'{args.rate:g}hz',
+                                 None if args.model is None else 'model')
+        docs.write_section('benchmarks', name, 'Soak (`bench/bench_soak.py`)',
+                           docs.printed(printed_out.getvalue()))
     return 0
 
 

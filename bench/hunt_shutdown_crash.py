@@ -24,12 +24,17 @@ from pathlib import Path
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import results_page as docs  # noqa: E402
+
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('model', type=Path)
     parser.add_argument('--cycles', type=int, default=450)
+    docs.add_docs_argument(parser, 'benchmarks')
     args = parser.parse_args()
+    printed_out = docs.capture_stdout() if args.docs else None
     work = Path(tempfile.mkdtemp(prefix='cf_shutdown_hunt_'))
     rclpy.init()
     node = rclpy.create_node('shutdown_hunt')
@@ -80,6 +85,10 @@ def main() -> int:
     print(f'{args.cycles} start/stop cycles in {time.monotonic() - t_start:.0f} s: '
           f'{sum(crashes.values())} non-zero exit(s) {dict(crashes)}; {up.count(False)} never '
           f'came up; stderr of each in {work}')
+    if printed_out is not None:
+        docs.write_section('benchmarks', docs.section_name('hunt-shutdown-crash'),
+                           'Start/stop cycles (`bench/hunt_shutdown_crash.py`)',
+                           docs.fenced(printed_out.getvalue()))
     return 0
 
 

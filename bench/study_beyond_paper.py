@@ -42,6 +42,9 @@ from threadpoolctl import threadpool_limits
 from cf_recognition.core.smoothing import StickyHMM, count_switches, mean_dwell_time_s
 from cf_recognition.names import OTHER
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import results_page as docs  # noqa: E402
+
 SAMPLE_RATE_HZ = 100.0
 
 # Targets of the beyond-the-paper features (smoothing, rejection).
@@ -350,7 +353,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--ood-task', default='ood_heavy',
                         help='task of the out-of-distribution run (default ood_heavy: task B '
                              'pressed about 5x harder)')
+    docs.add_docs_argument(parser, 'results')
     args = parser.parse_args(argv)
+    printed_out = docs.capture_stdout() if args.docs else None
 
     out = args.out or Path(tempfile.mkdtemp(prefix='cf_study_'))
     out.mkdir(parents=True, exist_ok=True)
@@ -505,6 +510,15 @@ def main(argv: list[str] | None = None) -> int:
                 cells.append(f'{100 * unknown(model, rec.features[known]).mean():10.2f}')
             cells.append(f'{100 * unknown(model, ood.features[contact]).mean():12.2f}')
         print(f'  {qq:8g} ' + ' '.join(cells[:3]) + '  ' + ' '.join(cells[3:]))
+    if printed_out is not None:
+        name = docs.section_name(
+            'study-beyond-paper', None if args.components == 3 else f'{args.components}components',
+            None if args.reg_covar is None else f'reg{args.reg_covar:g}',
+            None if args.train_seeds == [1] else 'train-' + '-'.join(map(str, args.train_seeds)),
+            None if args.ood_task == 'ood_heavy' else args.ood_task)
+        docs.write_section('results', name, 'Beyond the paper: smoothing, rejection, per-sample '
+                           'cost (`bench/study_beyond_paper.py`)',
+                           docs.fenced(printed_out.getvalue()))
     return 0
 
 

@@ -28,6 +28,9 @@ from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import results_page as docs  # noqa: E402
+
 OTHER = 'other'
 TRAIN = [('A', 41), ('A', 42)]
 HELD_OUT = [('A', 43), ('A', 44), ('B', 45), ('B', 46)]
@@ -61,7 +64,9 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--out', type=Path, help='directory for the bags (default: temporary)')
     parser.add_argument('--reuse', action='store_true', help='reuse bags already in --out')
+    docs.add_docs_argument(parser, 'results')
     args = parser.parse_args(argv)
+    printed_out = docs.capture_stdout() if args.docs else None
 
     from cf_recognition.core.features import FeatureExtractor
     from cf_recognition.core.mixture import ConvergenceWarning
@@ -106,6 +111,10 @@ def main(argv=None) -> int:
                   + ' '.join(f'{c:>10.4f}' for c in csr)
                   + f' {statistics.median(csr):>7.4f} {min(csr):>7.4f}', flush=True)
     print(f'# bags in {out}', file=sys.stderr)
+    if printed_out is not None:
+        docs.write_section('results', docs.section_name('study-covariance-types'),
+                           'Covariance types (`bench/study_covariance_types.py`)',
+                           docs.fenced(printed_out.getvalue()))
     return 0
 
 

@@ -225,7 +225,7 @@ def main() -> int:
           f'registration adds {times["registration add() incl. updates, per sample"]:.2f} us')
     if args.docs:
         sys.path.insert(0, str(Path(__file__).resolve().parent))
-        from results_page import markdown_table, write_section
+        from results_page import markdown_table, section_name, write_section
         test_names = {'moved': 'stand moved', 'moved, after': 'moved, from the first contact on',
                       'unmoved': 'stand unmoved'}
         table = markdown_table(
@@ -233,7 +233,12 @@ def main() -> int:
             [[test_names[test], name, f'{100 * np.median(results[key]):.2f}',
               f'{100 * min(results[key]):.2f}',
               ' '.join(f'{100 * v:.2f}' for v in results[key])] for test, name, key in TABLE])
-        write_section('results', 'study-fixture', 'Moved stands (`bench/study_fixture.py`)',
+        name = section_name('study-fixture', 'guided' if args.motion == 'guided' else None,
+                            None if args.demos == 1 else f'{args.demos}demos',
+                            None if args.seed_base == 400 else f'seed{args.seed_base}')
+        write_section('results', name, 'Moved stands (`bench/study_fixture.py`, '
+                      f'{args.motion or "programmed"}, {args.demos} demo(s), seed base '
+                      f'{args.seed_base})',
                       f'Task A, {args.pairs} pairs, {args.demos} training run(s) each, motion '
                       f'{args.motion or "programmed"}; the stand moved up to +-2 cm in x and y, '
                       '+-3 mm in z and +-5 deg about the vertical.\n\n' + table + '\n' +

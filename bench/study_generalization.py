@@ -60,6 +60,9 @@ from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import results_page as docs  # noqa: E402
+
 OTHER = 'other'
 
 
@@ -118,7 +121,9 @@ def main() -> int:
                         type=lambda text: [m.strip() for m in text.split(',') if m.strip()],
                         help='only these rows, comma-separated (default: every row); '
                              "'default' is always trained")
+    docs.add_docs_argument(parser, 'results')
     args = parser.parse_args()
+    printed_out = docs.capture_stdout() if args.docs else None
 
     from threadpoolctl import threadpool_limits
 
@@ -241,6 +246,7 @@ def main() -> int:
 
     print(f'CSR on held-out runs, median / worst over {len(pairs)} pairs (%)')
     print(f'{"train":<48} {"demos":>5}  {"task A":>15}  {"task B":>15}')
+    table_rows = []
     for name in order:
         for demos in (1, 3):
             cells = []
@@ -248,7 +254,11 @@ def main() -> int:
                 v = np.array(rows[(name, demos, task)]) * 100
                 cells.append(f'{np.median(v):6.2f} / {v.min():6.2f}')
             print(f'{name:<48} {demos:>5}  {cells[0]:>15}  {cells[1]:>15}')
+            table_rows.append([name, demos, *(' / '.join(c.split()[::2]) for c in cells)])
     print()
+    if printed_out is not None:
+        printed_out.seek(0)
+        printed_out.truncate()
     print('3 demos minus 1 demo on the same test run (points), default: '
           + '; '.join(
               f'task {task}: median {np.median(d):+.2f}, worst {d.min():+.2f}'
@@ -288,6 +298,20 @@ def main() -> int:
         print(f'per-sample scoring (log_likelihoods_one, 7 CFs), default model, {demos} '
               f'run(s): median {np.median(latency_us[demos]):.1f} us, worst model '
               f'{max(latency_us[demos]):.1f} us')
+    if printed_out is not None:
+        name = docs.section_name(
+            'study-generalization', None if args.motion in (None, 'programmed') else args.motion,
+            None if args.seed_base == [100] else 'seed' + '-'.join(map(str, args.seed_base)),
+            None if args.methods is None else 'methods-' + '-'.join(args.methods))
+        seeds = ', '.join(f'{b + 1}-{b + 20 + n}' for b in args.seed_base)
+        body = (f'CSR on held-out runs, median / worst over {len(pairs)} pairs (%); seed bases '
+                f'{",".join(map(str, args.seed_base))} (seeds {seeds}), motion '
+                f'{args.motion or "programmed"}.\n\n' +
+                docs.markdown_table(['train', 'demos', 'task A', 'task B'], table_rows) + '\n' +
+                docs.fenced(printed_out.getvalue()))
+        bases = ','.join(map(str, args.seed_base))
+        docs.write_section('results', name, 'Held-out runs (`bench/study_generalization.py`, '
+                           f'seed bases {bases}, {args.motion or "programmed"})', body)
     return 0
 
 

@@ -36,6 +36,7 @@ Bags go to ``--out`` (default: a fresh temporary directory; existing bags there 
 from __future__ import annotations
 
 import argparse
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -46,6 +47,9 @@ from cf_recognition.cli.evaluator import evaluate_model
 from cf_recognition.cli.label import DEFAULT_MIN_FIT, compare_with_truth, propose_labels
 from cf_recognition.io.dataset import load_dataset, load_recording
 from cf_recognition.training import DEFAULT, Fixed, train
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import results_page as docs  # noqa: E402
 
 SEQUENCE = 'fs v-f fs e-f fs ef-2f f-f 2f-2f 3f-3f f-f fs'.split()
 TRAIN_SEED = 100
@@ -80,7 +84,9 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('--out', type=Path, default=None)
     parser.add_argument('--test-seeds', type=int, nargs='+', default=list(range(102, 110)))
+    docs.add_docs_argument(parser, 'results')
     args = parser.parse_args()
+    printed_out = docs.capture_stdout() if args.docs else None
     out = args.out or Path(tempfile.mkdtemp(prefix='study_labelling_'))
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -178,6 +184,12 @@ def main() -> int:
           f'{TARGET_BOUNDARY_MS:.0f} ms; without >= {100 * TARGET_ACCURACY_BOOTSTRAP:.0f}%; '
           f'auto-label model within {TARGET_CSR_GAP_POINTS} points of the true-label model')
     print(f'bags in {out}; {time.perf_counter() - t0:.0f} s')
+    if printed_out is not None:
+        seeds = None if args.test_seeds == list(range(102, 110)) else 'seeds-' + '-'.join(
+            map(str, args.test_seeds))
+        docs.write_section('results', docs.section_name('study-labelling', seeds),
+                           'Labelling a recording (`bench/study_labelling.py`)',
+                           docs.fenced(printed_out.getvalue()))
     return 0
 
 

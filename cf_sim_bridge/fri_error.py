@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -187,6 +188,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--lag-s', type=float, default=1.0,
                         help='lag of the error autocorrelation (s, default 1)')
     parser.add_argument('--json', action='store_true', help='print the rows as JSON')
+    parser.add_argument('--docs', type=Path, default=None, metavar='PAGE',
+                        help='also write the table into a section of the Markdown page PAGE '
+                             '(e.g. docs/results.md), named after the bags, with the commit, '
+                             'date, machine and this command')
 
 
 def run(args: argparse.Namespace) -> int:
@@ -205,8 +210,25 @@ def run(args: argparse.Namespace) -> int:
                           'run_to_run_bias': {k: clean(v) for k, v in bias.items()}},
                          indent=1))
     else:
-        print(f'fri/wrench - sim/true_wrench over {len(args.bags)} bag(s), tool frame '
-              '(fs = free space)')
-        print(format_table(rows, args.lag_s))
-        print(format_bias(bias))
+        head = (f'fri/wrench - sim/true_wrench over {len(args.bags)} bag(s), tool frame '
+                '(fs = free space)')
+        table, bias_text = format_table(rows, args.lag_s), format_bias(bias)
+        print(head)
+        print(table)
+        print(bias_text)
+        if args.docs is not None:
+            from cf_recognition.cli.docs_page import (
+                cli_command,
+                fenced,
+                section_name,
+                write_page_section,
+            )
+            names = [Path(b).name for b in args.bags]
+            name = section_name('fri-error', *names, None if args.lag_s == 1.0 else
+                                f'lag{args.lag_s:g}s')
+            path = write_page_section(
+                args.docs, name, "The simulated FRI's error (`cf-recognition fri-error`, "
+                f"{', '.join(names)})", fenced('\n'.join([head, table, bias_text])),
+                cli_command(args))
+            print(f'wrote section {name} of {path}', file=sys.stderr)
     return 0

@@ -159,3 +159,18 @@ def test_the_em_gmm_row_is_what_train_and_evaluate_give(bags, capsys, tmp_path):
         assert json.loads(capsys.readouterr().out)['csr'] == row[key]
     paper = method_factories()['EM-GMM (paper)']().recipe
     assert paper.selection == Fixed(3) and not paper.augment and not paper.widen
+
+
+def test_compare_docs_writes_its_own_section_of_a_page(bags, tmp_path, capsys):
+    pytest.importorskip('sklearn')
+    page = tmp_path / 'results.md'
+    page.write_text('# Results\n\n<!-- BEGIN other -->\nkept\n<!-- END other -->\n',
+                    encoding='utf-8')
+    for _ in range(2):
+        assert cli.main(_compare(bags, '--components', '2', '--docs', str(page))) == 0
+    text = page.read_text(encoding='utf-8')
+    name = 'compare-train-train-a-test-test-a-test-b-test-b'
+    assert text.count(f'<!-- BEGIN {name} -->') == 1 and 'kept' in text
+    assert 'Command: `cf-recognition compare --train' in text
+    assert '| EM-GMM (paper) |' in text and '| 95.1 |' in text
+    assert f'wrote section {name}' in capsys.readouterr().err

@@ -101,3 +101,66 @@ def test_cited_architecture_sections_exist():
                      if not any(h == name or h.startswith(name + ':') for h in headings))
     assert not missing, ('sections cited from code are not headings of docs/architecture.md '
                          '(keep a stub heading with a link): ' + '; '.join(missing))
+
+
+def test_a_section_written_again_replaces_only_itself(tmp_path):
+    from cf_recognition.cli.docs_page import markdown_table, sections, write_page_section
+    page = tmp_path / 'results.md'
+    write_page_section(page, 'study-x', 'X', markdown_table(['a'], [[1]]), ['python', 'x.py'],
+                       repo=ROOT)
+    write_page_section(page, 'study-x-3demos', 'X, 3', 'three\n', ['python', 'x.py', '--demos',
+                                                                    '3'], repo=ROOT)
+    write_page_section(page, 'study-x', 'X', markdown_table(['a'], [[2]]), ['python', 'x.py'],
+                       repo=ROOT)
+    text = page.read_text(encoding='utf-8')
+    found = sections(text)
+    assert list(found) == ['study-x', 'study-x-3demos']
+    assert '| 2 |' in found['study-x'] and '| 1 |' not in text
+    assert 'three' in found['study-x-3demos'] and 'Command: `python x.py --demos 3`' in text
+    assert re.search(r'Commit `[0-9a-f]{4,}', found['study-x']) and 'load average' in text
+
+
+def test_a_page_with_broken_markers_is_left_as_it_is(tmp_path):
+    from cf_recognition.cli.docs_page import write_page_section
+    from cf_recognition.errors import OutputError
+    page = tmp_path / 'results.md'
+    page.write_text('# R\n\n<!-- BEGIN s -->\nkept\n', encoding='utf-8')
+    with pytest.raises(OutputError, match='unmatched'):
+        write_page_section(page, 's', 'S', 'new', ['x'])
+    with pytest.raises(OutputError, match='letters, digits and dashes'):
+        write_page_section(page, 'a b', 'S', 'new', ['x'])
+    assert page.read_text(encoding='utf-8') == '# R\n\n<!-- BEGIN s -->\nkept\n'
+
+
+def test_section_names_and_printed_output():
+    from cf_recognition.cli.docs_page import printed, section_name
+    name = section_name('study-fixture', None, '3demos', 'seed600')
+    assert name == 'study-fixture-3demos-seed600'
+    assert section_name('fri-error', 'A_21', 'runs/A.22') == 'fri-error-A-21-runs-A-22'
+    assert printed('a\nb\n').startswith('```text\na\nb\n```')
+    assert printed('head\n| x |\n|---|\n| 1 |\ntail\n') == (
+        'head  \n\n| x |\n|---|\n| 1 |\n\ntail  \n')
+
+
+def test_capture_stdout_copies_what_is_printed(capsys):
+    import sys
+
+    from cf_recognition.cli.docs_page import capture_stdout
+    saved = sys.stdout
+    try:
+        copy = capture_stdout()
+        print('table row')
+    finally:
+        sys.stdout = saved
+    assert copy.getvalue() == 'table row\n' and 'table row' in capsys.readouterr().out
+
+
+def test_results_page_writes_into_a_scratch_copy_when_asked(tmp_path, monkeypatch):
+    monkeypatch.syspath_prepend(str(ROOT / 'bench'))
+    import results_page
+    monkeypatch.setenv(results_page.DOCS_DIR_ENV, str(tmp_path))
+    path = results_page.write_section('benchmarks', 'bench-x', 'X', 'body\n',
+                                      argv=[str(ROOT / 'bench' / 'bench_x.py'), '--docs'])
+    assert path == tmp_path / 'benchmarks.md'
+    text = path.read_text(encoding='utf-8')
+    assert text.startswith('# Benchmarks\n') and 'Command: `python bench/bench_x.py --docs`' in text

@@ -148,6 +148,13 @@ def test_fri_error_command_prints_per_cf_and_refuses_bags_without_truth(tmp_path
     lines = text.splitlines()
     assert 'RMS dF N' in lines[1] and lines[2].startswith('fs ') and lines[-2].startswith('all ')
     assert lines[-1].startswith('run-to-run bias (RMS of ') and '--wrench-bias-std' in lines[-1]
+    # --docs: the same lines into a section of the page named after the bags
+    page = tmp_path / 'results.md'
+    assert cli.main(['fri-error', str(out), '--docs', str(page)]) == 0
+    written = page.read_text(encoding='utf-8')
+    assert '<!-- BEGIN fri-error-run -->' in written and lines[-1] in written
+    assert f'Command: `cf-recognition fri-error {out} --docs {page}`' in written
+    capsys.readouterr()
     # a bag without the ground truth (the old simulator's): one clear line, status 2
     from cf_recognition.io.bagio import BagWriter
     old = tmp_path / 'old'

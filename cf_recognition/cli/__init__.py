@@ -71,6 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser(argv)
     args = parser.parse_args(argv)
+    args._argv = ['cf-recognition', *argv]     # the command line, for --docs provenance
     try:
         return int(args._run(args) or 0)
     except CFRecognitionError as err:

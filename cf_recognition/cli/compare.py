@@ -28,6 +28,7 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -205,6 +206,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--json', action='store_true',
                         help='print one JSON object: {method: {csr, csr_b, train_s, paper_csr, '
                              'paper_train_s, error}} (CSRs as fractions)')
+    parser.add_argument('--docs', type=Path, default=None, metavar='PAGE',
+                        help='also write the tables into a section of the Markdown page PAGE '
+                             '(e.g. docs/results.md), named after the bags, with the commit, '
+                             'date, machine and this command')
 
 
 def _components(text: str) -> int | str:
@@ -267,4 +272,45 @@ def run(args: argparse.Namespace) -> int:
     print()
     print(format_tables(results, bool(args.test_b)))
     print_warnings(overlaps, sys.stdout)
+    if args.docs is not None:
+        write_docs(args, results, len(train))
     return 0
+
+
+def write_docs(args: argparse.Namespace, results: Sequence[MethodResult], n_train: int) -> None:
+    """``format_tables``' figures as a Markdown section of the page ``args.docs``."""
+    from cf_recognition.cli.docs_page import (
+        cli_command,
+        markdown_table,
+        section_name,
+        write_page_section,
+    )
+
+    def names(bags: Sequence[str] | None) -> list[str]:
+        return [Path(b).name for b in bags or []]
+
+    has_b = bool(args.test_b)
+    rows = [[r.method,
+             'failed' if r.error else _fmt(r.csr, '.2f', 100),
+             ('failed' if r.error else _fmt(r.csr_b, '.2f', 100)) if has_b else '-',
+             _fmt(r.paper_csr, '.1f', 100),
+             'failed' if r.error else _fmt(r.train_s, '.3f'),
+             _fmt(r.paper_train_s, '.3f')] for r in results]
+    table = markdown_table(['method', 'CSR test %', 'CSR test-b %', 'paper CSR %',
+                            'train s', 'paper train s'], rows)
+    body = (f"Trained on {', '.join(names(args.train))} ({n_train} samples); test "
+            f"{', '.join(names(args.test))}" +
+            (f"; test-b {', '.join(names(args.test_b))}" if has_b else '') + '.\n\n' + table +
+            "\nEM-GMM: train's default; EM-GMM (paper): 3 full components per CF, fixed. "
+            'Training time: fit only (features precomputed), 1 BLAS thread; the paper\'s on its '
+            'own machine, in C++.\n' +
+            ''.join(f'\n{r.method} failed: {r.error}\n' for r in results if r.error))
+    name = section_name('compare', 'train', *names(args.train), 'test', *names(args.test),
+                        *(['test-b', *names(args.test_b)] if has_b else []))
+    title = f"One pair: the paper's Table 1 (`cf-recognition compare`, {n_bags(args.train)})"
+    path = write_page_section(args.docs, name, title, body, cli_command(args))
+    print(f'wrote section {name} of {path}', file=sys.stderr)
+
+
+def n_bags(bags: Sequence[str]) -> str:
+    return f'{len(bags)} training bag' + ('s' if len(bags) != 1 else '')

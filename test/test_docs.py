@@ -164,3 +164,41 @@ def test_results_page_writes_into_a_scratch_copy_when_asked(tmp_path, monkeypatc
     assert path == tmp_path / 'benchmarks.md'
     text = path.read_text(encoding='utf-8')
     assert text.startswith('# Benchmarks\n') and 'Command: `python bench/bench_x.py --docs`' in text
+
+
+def test_readme_summary_tables_are_what_the_results_page_holds(monkeypatch):
+    """The README's summary blocks are generated (bench/results_page.py --readme): they equal
+    what docs/results.md holds now, so a regenerated results section cannot leave them stale."""
+    monkeypatch.syspath_prepend(str(ROOT / 'bench'))
+    import results_page
+
+    from cf_recognition.cli.docs_page import sections
+    readme = sections((ROOT / 'README.md').read_text(encoding='utf-8'))
+    expected = results_page.readme_blocks((ROOT / 'docs' / 'results.md').read_text(
+        encoding='utf-8'))
+    assert set(expected) <= set(readme), 'README lacks a summary block'
+    for name, block in expected.items():
+        assert readme[name] == block, (
+            f'README block {name} differs from docs/results.md: run '
+            'python bench/results_page.py --readme')
+
+
+def test_a_summary_follows_its_section(tmp_path):
+    import sys
+    sys.path.insert(0, str(ROOT / 'bench'))
+    import results_page
+    page = ('<!-- BEGIN s -->\n## S\n\nCommit `abc1234`, 2026-12-22 10:00 UTC, 2 cores.  \n'
+            'Command: `python bench/x.py --docs`\n\n| method | demos | test | CSR median % | '
+            'CSR worst % | worst CF in a run % |\n|---|---|---|---|---|---|\n'
+            '| default | 1 | programs (held-out) | 75.8 | 75.4 | 0.0 |\n'
+            '| default | 1 | repeats | 99.6 | 99.5 | 98.8 |\n<!-- END s -->\n')
+    summary = results_page.Summary('s', ('method', 'demos'), (('default', '1'),), pivot='test',
+                                   values=('CSR median %', 'CSR worst %'),
+                                   extra=(('worst', 'programs (held-out)',
+                                           'worst CF in a run %'),))
+    block = results_page.render_summary(summary, page)
+    assert '| default | 1 | 75.8 / 75.4 | 99.6 / 99.5 | 0.0 |' in block
+    assert 'commit `abc1234`' in block and '`python bench/x.py --docs`' in block
+    with pytest.raises(ValueError, match='no rows'):
+        results_page.render_summary(results_page.Summary('s', ('method', 'demos'),
+                                                         (('SGB', '1'),)), page)

@@ -338,8 +338,10 @@ def main() -> int:
         args.json.write_text(json.dumps({f'{m}|{d}': v for (m, d), v in results.items()},
                                         indent=1))
     if args.docs:
-        from results_page import write_section
-        write_section('results', 'study-programs', 'Other programs of the same CFs',
+        from results_page import section_name, write_section
+        name = section_name('study-programs', args.set, None if tuple(methods) == METHODS
+                            else 'methods-' + '-'.join(methods))
+        write_section('results', name, f'Other programs of the same CFs ({args.set} draws)',
                       table + '\n' + cf_table)
     return 0
 

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Issue 6, "Measure and report": temporal smoothing, unknown rejection, BIC components.
+"""Beyond the paper, measured: temporal smoothing, unknown rejection, BIC components.
 
 On simulated runs (PyBullet, ``cf_sim_bridge``) this prints side by side the paper's plain
 EM-GMM classifier (per-sample winner) and the same model followed by the sticky-HMM forward
@@ -391,7 +391,7 @@ def main(argv: list[str] | None = None) -> int:
         auto_s = time.perf_counter() - t0
 
     hmm = StickyHMM(len(plain.labels_), dwell_time_s=dwell_time_s, sample_rate_hz=SAMPLE_RATE_HZ)
-    print(f'Issue 6 study: train on {train.name} ({int(rows.sum())} labelled samples), test on '
+    print(f'Study: train on {train.name} ({int(rows.sum())} labelled samples), test on '
           f'{", ".join(t.name for t in tests)}; EM-GMM full covariance, reg_covar='
           f'{args.reg_covar:g}')
     print(f'Smoothing: dwell time {dwell_time_s:.2f} s = mean CF run length of the training '

@@ -33,6 +33,7 @@ from std_srvs.srv import Trigger  # noqa: E402
 from cf_recognition.core import model_io  # noqa: E402
 from cf_recognition.core.classifier import UNKNOWN  # noqa: E402
 from cf_recognition.core.features import FeatureExtractor  # noqa: E402
+from cf_recognition.core.pipeline import RecognitionPipeline  # noqa: E402
 from cf_recognition.errors import CFRecognitionError  # noqa: E402
 from cf_recognition.io.cdr import LabelledValuesCdr, string_cdr  # noqa: E402
 from cf_recognition.io.cdr import stamp_ns as stamp_to_ns  # noqa: E402
@@ -512,6 +513,7 @@ def test_post_processing_changes_are_not_reloads(harness, models):
     ('pair_tolerance_s', -0.1, 'pair_tolerance_s out of range Min: 0.0, Max: 0.5'),
     ('dwell_time_s', math.nan, 'dwell_time_s out of range'),
     ('qos_depth', 20, 'read-only'),
+    ('reject_unknown', True, 'no rejection thresholds'),
 ])
 def test_bad_parameter_changes_are_refused(harness, models, name, value, message):
     peer = harness(models['a'])
@@ -539,16 +541,21 @@ def test_hmm_smoothing_follows_the_offline_filter(harness, models, stream_a, dwe
     np.testing.assert_allclose(posterior, np.exp(log_post), rtol=1e-5, atol=1e-6)
 
 
-def test_unknown_rejection_follows_the_classifier(harness, models, stream_a, tmp_path):
+def test_unknown_rejection_follows_the_pipeline(harness, models, stream_a, tmp_path):
     path = fit_and_save(tmp_path / 'reject.npz', LABELS_A, seed=3, rejection_quantile=0.01)
     # The stream plus samples no CF explains (a 60 N push sideways).
     odd = Stream(stream_a.wrench.copy(), stream_a.position, stream_a.quaternion,
                  stream_a.labels)
     odd.wrench[::7, 0] += 60.0
     model = model_io.load_model(path)
-    features = model.extractor.transform(odd.wrench, odd.position, odd.quaternion)
-    expected = list(model.classifier.predict(features, reject_unknown=True))
+    # the pipeline's rejection (thresholds and the switch hold), as evaluate decides
+    expected = RecognitionPipeline(model, reject_unknown=True).run(
+        np.arange(len(odd)), odd.wrench, odd.position, odd.quaternion).labels.tolist()
     assert expected.count(UNKNOWN) >= len(odd) // 7
+    features = model.extractor.transform(odd.wrench, odd.position, odd.quaternion)
+    by_thresholds = list(model.classifier.predict(features, reject_unknown=True))
+    assert model.classifier.switch_hold_['samples'] >= 1
+    assert expected.count(UNKNOWN) > by_thresholds.count(UNKNOWN)  # the hold after switches
     peer = harness(path, reject_unknown=True)
     assert peer.feed(odd, range(len(odd))) == expected
 

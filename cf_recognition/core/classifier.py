@@ -15,7 +15,10 @@ decision is :func:`cf_recognition.core.decision.decide`, the node's and ``evalua
 Thresholds from the training samples are optimistic for any other run (a full-covariance
 mixture fits the one training run's path tightly). :meth:`CFClassifier.calibrate_rejection`
 sets them instead from a held-out normal recording, the standard way to place a rejection
-threshold; the model records that it did (``rejection_calibration_``).
+threshold; the model records that it did (``rejection_calibration_``). Rejection also holds
+the first samples after each change of the winner ``unknown`` (``switch_hold_``, measured on
+the training fit by :meth:`CFClassifier.measure_switch_hold`; the pipeline applies it, as it
+needs the samples in time order).
 """
 from __future__ import annotations
 
@@ -23,7 +26,12 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from cf_recognition.core.decision import below_thresholds, decide
+from cf_recognition.core.decision import (
+    DEFAULT_HOLD_COVERAGE,
+    below_thresholds,
+    decide,
+    switch_hold_samples,
+)
 from cf_recognition.core.mixture import StackedMixtures, StackedUnivariateMixtures
 from cf_recognition.core.numeric import logsumexp
 from cf_recognition.errors import FeatureError, TrainingError
@@ -57,7 +65,8 @@ class CFClassifier:
     Records of the fit, set by whoever fitted or loaded it: fit_report_ (list of dict per CF),
     cv_report_ (the cross-validated selection's, or None), support_warnings_ (list of str),
     rejection_quantile_ (the quantile of the CFs' training log-likelihoods the thresholds were
-    set at, or None), rejection_calibration_ (see :meth:`calibrate_rejection`, or None).
+    set at, or None), rejection_calibration_ (see :meth:`calibrate_rejection`, or None),
+    switch_hold_ (see :meth:`measure_switch_hold`, or None).
     """
 
     def __init__(self, labels: Sequence[str], feature_mean, feature_scale, log_priors,
@@ -94,6 +103,7 @@ class CFClassifier:
         self.support_warnings_: list[str] = []
         self.rejection_quantile_: float | None = None
         self.rejection_calibration_: dict | None = None
+        self.switch_hold_: dict | None = None
         self._stacked: StackedMixtures | StackedUnivariateMixtures = (
             StackedMixtures if joint else StackedUnivariateMixtures)(
                 self.mixtures_, self.feature_mean_, self.feature_scale_)
@@ -160,6 +170,24 @@ class CFClassifier:
         return float(np.mean(predicted == labels))
 
     # -- rejection ---------------------------------------------------------------------------
+    def measure_switch_hold(self, log_likelihoods, labels, groups=None,
+                            coverage: float = DEFAULT_HOLD_COVERAGE) -> dict:
+        """Set the switch hold from the training samples' scores (rows in time order per
+        recording): :func:`~cf_recognition.core.decision.switch_hold_samples` on log
+        likelihood + log prior. log_likelihoods : (n, n_cf); labels, groups : (n,). Returns and
+        stores the record as ``switch_hold_``."""
+        ll = np.atleast_2d(np.asarray(log_likelihoods, dtype=np.float64))
+        if ll.shape[1:] != (len(self.labels_),):
+            raise TrainingError(f'log_likelihoods must have shape (n, {len(self.labels_)}), '
+                                f'got {ll.shape}')
+        try:
+            record = switch_hold_samples(ll + self.log_priors_, labels, self.labels_, groups,
+                                         coverage)
+        except ValueError as err:
+            raise TrainingError(str(err)) from err
+        self.switch_hold_ = record
+        return record
+
     def calibrate_rejection(self, X, labels, quantile: float,
                             sources: Sequence[str] = ()) -> dict:
         """Set rejection thresholds from a held-out normal recording (not the training data).

@@ -15,7 +15,10 @@ key                             content
                                 selection's record, when it chose the mixtures) and, when
                                 the rejection thresholds
                                 were calibrated on held-out data, ``rejection_calibration``
-                                (``CFClassifier.calibrate_rejection``'s record);
+                                (``CFClassifier.calibrate_rejection``'s record); with
+                                rejection thresholds from training, ``switch_hold`` (the
+                                samples rejection holds unknown after each change of the
+                                winner: ``samples``, ``coverage``, ...);
                                 ``pose_frame`` ('base' or 'fixture'; absent = 'base') and,
                                 for a fixture-relative model, ``training_fixture_pose``
                                 (x, y, z, qx, qy, qz, qw of the stand it was trained on)
@@ -63,6 +66,7 @@ from cf_recognition.core.contact_geometry import (
     ContactGeometryExtractor,
     ContactGeometryFeatures,
 )
+from cf_recognition.core.decision import MAX_HOLD_SAMPLES
 from cf_recognition.core.features import FEATURE_BLOCKS, FEATURE_NAMES, FeatureExtractor
 from cf_recognition.core.fixture import FixturePose
 from cf_recognition.core.mixture.gaussian import COVARIANCE_TYPES, GaussianMixture, covariance_shape
@@ -181,6 +185,8 @@ def model_to_arrays(model: CFModel) -> dict:
         meta['contact_geometry'] = model.extractor.features.to_dict()
     if clf.rejection_calibration_ is not None:
         meta['rejection_calibration'] = clf.rejection_calibration_
+    if clf.switch_hold_ is not None:
+        meta['switch_hold'] = clf.switch_hold_
     if clf.cv_report_ is not None:
         meta['cv'] = clf.cv_report_
     try:
@@ -299,6 +305,13 @@ METADATA_SCHEMA = Mapping({
     'fit_report': Field('list', nullable=True, items=Field('mapping')),
     'metadata': Field('mapping', nullable=True, keys=TRAINING_METADATA_SCHEMA),
     'rejection_calibration': Field('mapping', nullable=True),
+    # the switch hold of rejection (core.decision.switch_hold_samples's record)
+    'switch_hold': Field('mapping', nullable=True, keys=Mapping({
+        'samples': Field('int', low=0, high=MAX_HOLD_SAMPLES),
+        'coverage': Field('number', above=0.0, high=1.0, nullable=True),
+        'n_switches': Field('int', low=0, nullable=True),
+        'n_disagreeing': Field('int', low=0, nullable=True),
+    }, required=('samples',), open=True)),
     'pose_frame': Field('str'),
     'training_fixture_pose': Field('any'),   # FixturePose.from_values checks it
     # the contact-geometry features (ContactGeometryFeatures.from_dict checks it)
@@ -587,6 +600,8 @@ def load_model(path, feature_names=FEATURE_NAMES) -> CFModel:
                                           dict(meta.get('training') or {}).get(
                                               'rejection_quantile'))
         classifier.rejection_calibration_ = calibration
+        classifier.switch_hold_ = None if meta.get('switch_hold') is None else \
+            dict(meta['switch_hold'])
         classifier.cv_report_ = None if meta.get('cv') is None else dict(meta['cv'])
         frame = meta.get('pose_frame', 'base')
         training_fixture = meta.get('training_fixture_pose')

@@ -25,7 +25,10 @@ A sample is ``unknown`` when no CF gives it any likelihood (-inf for every CF: f
 far outside every model), whatever ``reject_unknown`` says: naming an arbitrary CF would be a
 guess. The HMM still steps over such a sample, which carries no information: its posterior is
 the prediction from the samples before. With ``reject_unknown`` a sample below every CF's
-rejection threshold is ``unknown`` too (the filter is updated with its scores all the same).
+rejection threshold is ``unknown`` too (the filter is updated with its scores all the same), and
+so are the first samples after the winner changed, as many as the model's switch hold
+(:func:`~cf_recognition.core.decision.held_after_switch`; the count starts afresh with each
+recording and wherever a stamp goes backwards, as the filter does).
 NaN or +inf scores are not a decision: both paths raise
 :class:`~cf_recognition.errors.FeatureError` (the node counts and drops the sample, the
 evaluator never sees one as its datasets hold valid samples only).
@@ -45,7 +48,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from cf_recognition.core.decision import decide
+from cf_recognition.core.decision import SwitchHold, decide, held_after_switch, winners
 from cf_recognition.core.visits import visits
 from cf_recognition.errors import CFRecognitionError, FeatureError
 from cf_recognition.names import DEFAULT_DWELL_TIME_S, SMOOTHING_CHOICES, UNKNOWN
@@ -99,7 +102,7 @@ class RecognitionPipeline:
     so a caller (the node's parameter callback) can refuse them and keep its pipeline.
     reject_unknown : bool
         Decide ``unknown`` for samples below every CF's rejection threshold (the model must
-        have thresholds).
+        have thresholds) and for the model's switch hold after each change of the winner.
 
     Attributes
     ----------
@@ -130,6 +133,9 @@ class RecognitionPipeline:
         self._log_likelihoods_one = classifier.log_likelihoods_one
         self._thresholds = _thresholds(classifier, len(self.labels)) if reject_unknown \
             else None
+        #: samples held ``unknown`` after each change of the winner (0: none)
+        self.switch_hold = _switch_hold(classifier) if reject_unknown else 0
+        self._hold = SwitchHold(self.switch_hold) if self.switch_hold else None
         self.smoother = None
         self.dwell_time_s: float | None = None
         if smoothing == 'hmm':
@@ -159,20 +165,24 @@ class RecognitionPipeline:
         top = max(ll)
         if top - top != 0.0 and top != -math.inf:  # NaN or +inf
             raise FeatureError('the sample scores NaN or +inf: it cannot be decided')
+        last = self._last_stamp_ns
+        elapsed_s = None if last is None else (stamp_ns - last) * 1e-9
+        if elapsed_s is not None and elapsed_s < 0.0:  # the source restarted: start over
+            self.reset()
+            elapsed_s = None
+        self._last_stamp_ns = stamp_ns
         if self.smoother is None:
             log_post = [a + b for a, b in zip(ll, self._log_prior_list)]
         else:
-            last = self._last_stamp_ns
-            elapsed_s = None if last is None else (stamp_ns - last) * 1e-9
-            if elapsed_s is not None and elapsed_s < 0.0:  # the source restarted: start over
-                self.smoother.reset()
-                elapsed_s = None
-            self._last_stamp_ns = stamp_ns
             log_post = self.smoother.update(log_likelihood, elapsed_s=elapsed_s).tolist()
         self.log_likelihood = log_likelihood
         self.log_posterior = log_post
-        return str(self._label_array[decide(log_likelihood, self._log_prior, self._thresholds,
-                                            log_post)[0]])
+        decided = decide(log_likelihood, self._log_prior, self._thresholds, log_post)[0]
+        if self._hold is not None:
+            best = max(log_post)
+            if self._hold.update(-1 if best == -math.inf else log_post.index(best)):
+                return UNKNOWN
+        return str(self._label_array[decided])
 
     def use_fixture(self, fixture) -> None:
         """Take poses relative to ``fixture`` (a FixturePose) from the next :meth:`step` on.
@@ -187,6 +197,8 @@ class RecognitionPipeline:
         self._last_stamp_ns = None
         if self.smoother is not None:
             self.smoother.reset()
+        if self._hold is not None:
+            self._hold.reset()
 
     # ---------------------------------------------------------------------- whole recording
     def run(self, stamps_ns, wrench, position, quaternion, source=None,
@@ -212,12 +224,12 @@ class RecognitionPipeline:
         if np.isnan(ll).any() or np.isposinf(ll).any():
             raise FeatureError('some samples score NaN or +inf: drop invalid samples '
                                '(features.valid_sample_mask) before deciding')
+        starts, ends = (np.zeros(1, int), np.full(1, len(ll))) if source is None else \
+            visits(np.asarray(source))
         if self.smoother is None:
             log_post = ll + self._log_prior
         else:
             log_post = np.empty_like(ll)
-            starts, ends = (np.zeros(1, int), np.full(1, len(ll))) if source is None else \
-                visits(np.asarray(source))
             for index in (np.arange(a, b) for a, b in zip(starts, ends)):
                 elapsed_s = np.empty(index.size)
                 elapsed_s[0] = math.nan
@@ -225,6 +237,13 @@ class RecognitionPipeline:
                 elapsed_s[elapsed_s < 0.0] = math.nan  # a restart: start over, as step does
                 log_post[index] = self.smoother.filter(ll[index], elapsed_s=elapsed_s)
         winner = decide(ll, self._log_prior, self._thresholds, log_post)
+        if self.switch_hold:
+            # runs of the count: each recording, split where a stamp goes backwards
+            restart = np.zeros(len(ll), dtype=bool)
+            restart[starts] = True
+            restart[1:] |= np.diff(stamps) < 0
+            held = held_after_switch(winners(log_post), self.switch_hold, np.cumsum(restart))
+            winner = np.where(held, len(self.labels), winner)
         return Decisions(self._label_array[winner], ll, log_post)
 
     # ------------------------------------------------------------------------------ report
@@ -232,6 +251,8 @@ class RecognitionPipeline:
         """The options in use, JSON-ready (what ``evaluate --json`` reports)."""
         used: dict[str, Any] = {'smoothing': self.smoothing,
                                 'reject_unknown': self.reject_unknown}
+        if self.reject_unknown:
+            used['switch_hold_samples'] = self.switch_hold
         if self.smoother is not None:
             used.update(dwell_time_s=self.dwell_time_s, nominal_rate_hz=HMM_NOMINAL_RATE_HZ,
                         switch_probability=self.smoother.switch_probability)
@@ -246,6 +267,12 @@ def _thresholds(classifier, n_cf: int) -> np.ndarray:
                             'rejection thresholds (train with a rejection quantile, or '
                             'calibrate them)')
     return np.asarray(thresholds, dtype=float)
+
+
+def _switch_hold(classifier) -> int:
+    """The classifier's switch hold in samples (0 for a model without one)."""
+    record = getattr(classifier, 'switch_hold_', None)
+    return 0 if record is None else int(record['samples'])
 
 
 def _dwell_time_s(given, stored) -> float:

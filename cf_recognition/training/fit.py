@@ -273,6 +273,7 @@ def fit_mixtures(X, labels, groups, recipe: Recipe, blocks: dict, names,
         clf.rejection_thresholds_ = np.array(
             [np.quantile(train_ll[m, i], recipe.rejection_quantile)
              for i, m in enumerate(masks)])
+        clf.measure_switch_hold(train_ll, labels, groups)
     for i, (entry, m) in enumerate(zip(report, masks)):
         entry['mean_log_likelihood'] = float(np.mean(train_ll[m, i]))
     clf.fit_report_ = report

@@ -42,7 +42,8 @@
     # Expected time a CF lasts, for 'hmm' (s); 0 = the model's (mean CF duration in its
     # training data), or 2 s if it has none.
     dwell_time_s: 0.0
-    # Publish 'unknown' when no CF explains the sample (model with rejection thresholds).
+    # Publish 'unknown' when no CF explains the sample and for the model's switch hold after
+    # each change of the winner (model with rejection thresholds).
     reject_unknown: false
     # Period of the /diagnostics status (s, read_only).
     diagnostics_period_s: 1.0

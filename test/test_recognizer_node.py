@@ -558,6 +558,9 @@ def test_unknown_rejection_follows_the_pipeline(harness, models, stream_a, tmp_p
     assert expected.count(UNKNOWN) > by_thresholds.count(UNKNOWN)  # the hold after switches
     peer = harness(path, reject_unknown=True)
     assert peer.feed(odd, range(len(odd))) == expected
+    diag = peer.latest_diagnostics(lambda s: any(kv.key == 'switch_hold_samples'
+                                                 for kv in s.values))
+    assert diag['switch_hold_samples'] == str(model.classifier.switch_hold_['samples'])
 
 
 def test_unknown_rejection_needs_a_model_with_thresholds(rclpy_context, models):

@@ -58,7 +58,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='expected CF dwell time of the HMM filter (default: the training '
                              f'data\'s, recorded in the model, else {DEFAULT_DWELL_TIME_S})')
     parser.add_argument('--reject-unknown', action='store_true',
-                        help="name samples below every CF's rejection threshold 'unknown'")
+                        help="name 'unknown' the samples below every CF's rejection "
+                             "threshold and the first samples after each change of the "
+                             "winner (the model's switch hold), as the node's reject_unknown")
     parser.add_argument('--predictions', type=Path, metavar='FILE.csv',
                         help='write stamp_ns,true,predicted per sample (bag after bag, in '
                              'stamp order) into FILE.csv')

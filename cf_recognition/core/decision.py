@@ -164,7 +164,7 @@ def switch_hold_samples(log_posterior, labels, cf_labels: Sequence[str], groups=
         i = s
         while i < winner.shape[0] and winner[i] == winner[s] and (i == s or not start[i]) \
                 and labels[i] != names[winner[s]]:
-            offsets.append(i - s)
+            offsets.append(int(i - s))
             i += 1
     hold = 0
     if offsets:

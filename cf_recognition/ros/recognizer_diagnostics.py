@@ -107,6 +107,7 @@ def recognizer_status(node, now_s: float) -> DiagnosticStatus:
         ('dwell_time_s', 'n/a' if engine.smoother is None
          else f'{engine.smoother.dwell_time_s:g}'),
         ('reject_unknown', settings['reject_unknown']),
+        ('switch_hold_samples', engine.pipeline.switch_hold),
         ('reloads', node.reloads),
         ('reload_failures', node.reload_failures),
         ('last_reload_error', node.last_reload_error),

@@ -55,8 +55,9 @@ PARAMETERS: tuple[Param, ...] = (
     Param('dwell_time_s', 0.0, 'Expected time a CF lasts, for smoothing=hmm (s); 0 = the '
           "model's (the mean CF duration in its training data, stored by the trainer), or "
           f'{DEFAULT_DWELL_TIME_S:g} s if it has none.', range=(0.0, 3600.0)),
-    Param('reject_unknown', False, "Publish 'unknown' when no CF explains the sample (needs a "
-          'model with rejection thresholds).'),
+    Param('reject_unknown', False, "Publish 'unknown' when no CF explains the sample and for "
+          "the first samples after each change of the winner (the model's switch hold); needs "
+          'a model with rejection thresholds.'),
     Param('diagnostics_period_s', 1.0, 'Period of the /diagnostics status (s).',
           read_only=True, range=(0.05, 60.0)),
     Param('warn_throttle_s', 5.0, 'At most one bad-message warning per this many seconds.',

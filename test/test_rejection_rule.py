@@ -177,3 +177,43 @@ def test_the_pipeline_holds_alike_per_sample_and_per_recording(held_model, smoot
         stamps, stream.wrench, stream.position, stream.quaternion).labels
     assert np.sum(thresholds_only == UNKNOWN) < np.sum(batch.labels == UNKNOWN)
     assert RecognitionPipeline(model, smoothing=smoothing, dwell_time_s=0.2).switch_hold == 0
+
+
+def test_thresholds_from_offset_copies_hold_on_a_run_with_another_offset():
+    """With a run-to-run wrench offset in the recipe the thresholds are the quantile of the
+    training samples as a repeat shows them (moved by a drawn offset): in a world whose
+    offsets are what the model assumes, a new run's samples fall below them about as often as
+    the quantile says, and below the training samples' own quantile far more often."""
+    from cf_recognition.training import PAPER, Fixed, RunOffset, fit_classifier
+    rng = np.random.default_rng(11)
+
+    def run(offset, n=400):  # two CFs apart in the first force
+        X = rng.normal(0.0, 1.0, (2 * n, 12))
+        X[:n, :6] *= 0.3
+        X[n:, 0] += 4.0
+        return X + offset, np.array(['contact'] * n + ['free'] * n)
+
+    s, q = 0.6, 0.01
+    X, y = run(np.zeros(12))
+    recipe = PAPER.replace(selection=Fixed(1, 'full'), rejection_quantile=q)
+    offset = fit_classifier(X, y, recipe=recipe.replace(widen=(RunOffset((s,) * 6),)))
+    own = fit_classifier(X, y, recipe=recipe.replace(widen=(RunOffset((s,) * 6),)))
+    own_ll = own.log_likelihoods(X)
+    own.rejection_thresholds_ = np.array([np.quantile(own_ll[y == cf, i], q)
+                                          for i, cf in enumerate(own.labels_)])
+    assert np.all(offset.rejection_thresholds_ < own.rejection_thresholds_)
+    rejected = {'offset': [], 'own': []}
+    for _ in range(40):
+        shift = np.zeros(12)
+        shift[:6] = rng.normal(0.0, s * np.sqrt(2.0), 6)
+        Xn, yn = run(shift)
+        ll = offset.log_likelihoods(Xn)
+        rejected['offset'].append(np.mean(offset.is_unknown(ll)))
+        rejected['own'].append(np.mean(own.is_unknown(ll)))
+    assert np.mean(rejected['offset']) < 4 * q
+    assert np.mean(rejected['own']) > 3 * np.mean(rejected['offset'])
+    # without an offset in the recipe: the training samples' own quantile, as before
+    plain = fit_classifier(X, y, recipe=recipe.replace(widen=()))
+    plain_ll = plain.log_likelihoods(X)
+    np.testing.assert_allclose(plain.rejection_thresholds_, [
+        np.quantile(plain_ll[y == cf, i], q) for i, cf in enumerate(plain.labels_)])

@@ -9,6 +9,7 @@ from cf_recognition.core.decision import decide
 from cf_recognition.core.visits import visits
 from cf_recognition.errors import TrainingError
 from cf_recognition.names import UNKNOWN
+from cf_recognition.training.rejection import run_offset_copies
 
 __all__ = ['weakest_force', 'measured_load_ramp_share', 'next_run_estimate', 'NEXT_RUN_DRAWS']
 
@@ -84,22 +85,12 @@ def next_run_estimate(classifier, X, labels, groups, train_ll, recipe, blocks: d
         return {'csr': float(np.mean(predicted == truth)),
                 'method': 'the training samples re-classified (no run-to-run offset '
                           'assumed: --wrench-bias-std 0)'}
-    std = np.zeros(X.shape[1])
-    wrench = list(blocks['wrench'])   # the forces only, for the contact geometry
-    std[wrench] = offset.wrench_std[:len(wrench)]
-    rec = np.zeros(truth.shape[0], dtype=np.int64) if groups is None else \
-        np.unique(np.asarray(groups), return_inverse=True)[1].ravel()
-    # one offset per (recording, CF), scaled by the recordings K holding the CF
-    cf_index = np.searchsorted(names, truth)
-    cell = rec * len(names) + cf_index
-    cells, where = np.unique(cell, return_inverse=True)
-    k_of_cf = np.array([max(1, np.unique(rec[truth == cf]).size) for cf in names])
-    scale = std[None, :] * np.sqrt(2.0 / k_of_cf[cells % len(names)])[:, None]
     rng = np.random.default_rng([int(recipe.seed), 1])
     correct = 0.0
-    for _ in range(NEXT_RUN_DRAWS):
-        offsets = rng.standard_normal((cells.size, X.shape[1])) * scale
-        ll = classifier.log_likelihoods(X + offsets[where])
+    # the wrench block: the forces only, for the contact geometry
+    for copy in run_offset_copies(X, truth, groups, names, offset.wrench_std,
+                                  blocks['wrench'], rng, NEXT_RUN_DRAWS):
+        ll = classifier.log_likelihoods(copy)
         correct += float(np.mean(decided[decide(ll, priors)] == truth))
     return {'csr': correct / NEXT_RUN_DRAWS,
             'method': 'the training samples re-classified with simulated run-to-run '

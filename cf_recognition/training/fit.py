@@ -24,6 +24,7 @@ from cf_recognition.core.numeric import fit_standardisation
 from cf_recognition.errors import TrainingError
 from cf_recognition.training.estimates import next_run_estimate, weakest_force
 from cf_recognition.training.recipe import BIC, CrossValidation, Fixed, Recipe
+from cf_recognition.training.rejection import set_rejection
 from cf_recognition.training.selection import (
     SAMPLES_PER_PARAMETER,
     Candidate,
@@ -269,11 +270,7 @@ def fit_mixtures(X, labels, groups, recipe: Recipe, blocks: dict, names,
         clf.cv_report_['next_run'] = next_run_estimate(clf, X, labels, groups, train_ll, recipe,
                                                      blocks)
     if recipe.rejection_quantile is not None:
-        clf.rejection_quantile_ = recipe.rejection_quantile
-        clf.rejection_thresholds_ = np.array(
-            [np.quantile(train_ll[m, i], recipe.rejection_quantile)
-             for i, m in enumerate(masks)])
-        clf.measure_switch_hold(train_ll, labels, groups)
+        set_rejection(clf, X, labels, groups, train_ll, recipe, blocks)
     for i, (entry, m) in enumerate(zip(report, masks)):
         entry['mean_log_likelihood'] = float(np.mean(train_ll[m, i]))
     clf.fit_report_ = report

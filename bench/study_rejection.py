@@ -10,7 +10,9 @@ hold after each change of the winner, docs/architecture.md "The decision"). Per 
 demonstrations, rule and test set: the share of the wrong samples turned ``unknown`` (pooled
 over the runs) and the CSR cost of rejecting in points (the CSR without minus the CSR with
 rejection, ``unknown`` counted wrong), median and worst over the runs; the switch hold the
-model measured on its training data.
+model measured on its training data; the median time of the node's per-sample step
+(``RecognitionPipeline.step``) without rejection, with the thresholds only and with the whole
+rule, side by side.
 
     nice .venv/bin/python bench/study_rejection.py [--cache DIR] [--set dev|held-out]
         [--draws 16] [--repeats 4] [--methods default,geometry] [--json FILE] [--docs]
@@ -78,15 +80,45 @@ def run_method(extra: list[str], train_bags, tests: dict, workdir: Path) -> dict
                                                                 reject_unknown=True)[0])
                    for ds, p in zip(runs, plain[name])]
             for name, runs in tests.items()}
+    out['step_us'] = step_us(model, tests['repeats'][0])
     return out
+
+
+def step_us(model, ds, n: int = 3000) -> dict:
+    """Median time (us) of ``RecognitionPipeline.step`` over the first n samples of ``ds``
+    without rejection, with the thresholds only and with the whole rule, the three stepped in
+    turn on each sample (so a busy machine slows them alike)."""
+    from cf_recognition.core.fixture import FixturePose
+    from cf_recognition.core.pipeline import RecognitionPipeline
+
+    variants = {'none': (model, False), 'thresholds': (_rule_model(model, 'thresholds only'),
+                                                       True),
+                'rule': (model, True)}
+    steps = {}
+    for name, (m, reject) in variants.items():
+        pipeline = RecognitionPipeline(m, reject_unknown=reject)
+        if m.extractor.pose_frame == 'fixture':
+            pipeline.use_fixture(FixturePose.from_values([*ds.fixture_position[0],
+                                                          *ds.fixture_quaternion[0]]))
+        steps[name] = pipeline.step
+    times: dict = {name: [] for name in steps}
+    for i in range(min(n, len(ds))):
+        sample = (int(ds.stamps_ns[i]), ds.wrench[i], ds.position[i], ds.quaternion[i])
+        for name, step in steps.items():
+            t0 = time.perf_counter()
+            step(*sample)
+            times[name].append(time.perf_counter() - t0)
+    return {name: float(np.median(t) * 1e6) for name, t in times.items()}
 
 
 def summarise(results: dict) -> tuple[list, list]:
     header = ['method', 'demos', 'hold (samples)', 'rule', 'test', 'runs', 'wrong',
-              'wrong -> unknown %', 'cost median (points)', 'cost worst (points)']
+              'wrong -> unknown %', 'cost median (points)', 'cost worst (points)',
+              'step us (none / thresholds / rule)']
     rows = []
     for (method, demos), entry in results.items():
         hold = entry['switch_hold']
+        step = ' / '.join(f'{v:.1f}' for v in entry['step_us'].values())
         for rule, tests in entry['rules'].items():
             for test, runs in tests.items():
                 wrong = sum(r['wrong'] for r in runs)
@@ -95,7 +127,7 @@ def summarise(results: dict) -> tuple[list, list]:
                 rows.append([method, demos, '-' if hold is None else hold['samples'], rule,
                              test, len(runs), wrong,
                              f'{100 * caught / wrong:.1f}' if wrong else '-',
-                             f'{np.median(cost):.2f}', f'{max(cost):.2f}'])
+                             f'{np.median(cost):.2f}', f'{max(cost):.2f}', step])
     return header, rows
 
 

@@ -127,18 +127,37 @@ def test_training_measures_and_the_model_file_keeps_the_hold(tmp_path):
         model.classifier.measure_switch_hold(np.zeros((3, 2)), ['a'] * 3)
 
 
-@pytest.mark.parametrize('hold', [-1, 1.5, 'two', None])
-def test_a_bad_stored_hold_is_refused_at_load(tmp_path, hold):
-    path = fit_and_save(tmp_path / 'r.npz', LABELS_A, seed=3, rejection_quantile=0.01)
+def _edited(path, tmp_path, edit):
+    """The model file at ``path`` with its metadata JSON changed by ``edit`` and the hash
+    recomputed (as a careful hand edit, or an older writer, would leave it)."""
     with np.load(path, allow_pickle=False) as npz:
         arrays = {k: npz[k] for k in npz.files}
     meta = json.loads(str(arrays['metadata_json'][()]))
-    meta['switch_hold']['samples'] = hold
+    edit(meta)
     arrays['metadata_json'] = np.array(json.dumps(meta), dtype=np.str_)
     arrays['content_sha256'] = np.array(model_io.content_sha256(arrays), dtype=np.str_)
-    edited = model_io.write_arrays(arrays, tmp_path / 'edited.npz')
+    return model_io.write_arrays(arrays, tmp_path / 'edited.npz')
+
+
+@pytest.mark.parametrize('hold', [-1, 1.5, 'two', None])
+def test_a_bad_stored_hold_is_refused_at_load(tmp_path, hold):
+    path = fit_and_save(tmp_path / 'r.npz', LABELS_A, seed=3, rejection_quantile=0.01)
+    edited = _edited(path, tmp_path, lambda meta: meta['switch_hold'].update(samples=hold))
     with pytest.raises(ModelFileError, match=r'switch_hold\.samples must be a whole number'):
         model_io.load_model(edited)
+
+
+def test_a_file_with_thresholds_and_no_hold_rejects_by_the_thresholds_alone(tmp_path):
+    """Model files written before the hold keep loading and deciding as they did."""
+    path = fit_and_save(tmp_path / 'r.npz', LABELS_A, seed=3, rejection_quantile=0.05)
+    model = model_io.load_model(_edited(path, tmp_path, lambda meta: meta.pop('switch_hold')))
+    assert model.classifier.switch_hold_ is None
+    stream = synthetic_stream(LABELS_A, 15, 6, seed=9)
+    decided = RecognitionPipeline(model, reject_unknown=True).run(
+        np.arange(len(stream)), stream.wrench, stream.position, stream.quaternion).labels
+    features = model.extractor.transform(stream.wrench, stream.position, stream.quaternion)
+    by_thresholds = model.classifier.predict(features, reject_unknown=True)
+    assert decided.tolist() == by_thresholds.tolist() and UNKNOWN in decided
 
 
 @pytest.fixture(scope='module')

@@ -17,7 +17,9 @@ contact's onset or release while the force ramps), and the first samples of a ne
 where a confident wrong CF sits. ``hold`` is measured on the training data
 (:func:`switch_hold_samples`): the fewest samples after a switch that cover ``coverage`` of the
 training fit's own disagreements right after its switches. :func:`held_after_switch` (a whole
-recording) and :class:`SwitchHold` (one sample at a time, the node's) are the same rule.
+recording) and :class:`SwitchHold` (one sample at a time, the node's) are the same rule. It
+needs the samples in time order, so the pipeline applies it; ``CFClassifier.predict``, on rows
+in any order, applies the thresholds only.
 
 The CSR (classification success rate, the paper's metric) of decided samples is here as well.
 """

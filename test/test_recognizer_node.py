@@ -513,7 +513,6 @@ def test_post_processing_changes_are_not_reloads(harness, models):
     ('pair_tolerance_s', -0.1, 'pair_tolerance_s out of range Min: 0.0, Max: 0.5'),
     ('dwell_time_s', math.nan, 'dwell_time_s out of range'),
     ('qos_depth', 20, 'read-only'),
-    ('reject_unknown', True, 'no rejection thresholds'),
 ])
 def test_bad_parameter_changes_are_refused(harness, models, name, value, message):
     peer = harness(models['a'])
@@ -568,6 +567,16 @@ def test_unknown_rejection_needs_a_model_with_thresholds(rclpy_context, models):
         RecognizerNode(context=rclpy_context, parameter_overrides=[
             Parameter('model_path', value=str(models['a'])),
             Parameter('reject_unknown', value=True)])
+
+
+def test_turning_rejection_on_for_a_model_without_thresholds_is_refused_live(harness, models,
+                                                                           stream_a):
+    peer = harness(models['a'])
+    result = peer.node.set_parameters([Parameter('reject_unknown', value=True)])[0]
+    assert not result.successful and 'no rejection thresholds' in result.reason
+    assert peer.node.get_parameter('reject_unknown').value is False
+    # the node keeps recognising with its model as before
+    assert peer.feed(stream_a, range(20)) == list(offline(models['a'], stream_a)[0][:20])
 
 
 # --------------------------------------------------------------------------- cross-process

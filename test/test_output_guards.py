@@ -146,6 +146,39 @@ def test_file_outputs_on_a_full_disk_keep_what_was_there(inputs, tmp_path, capsy
         assert sorted(p.name for p in full.iterdir()) == ['filler', 'p.csv']   # no 0-byte PNG
 
 
+def _embedded_metadata(bag: Path, storage: str) -> dict | None:
+    """The copy of the metadata a storage file holds (rosbag2's mcap Metadata record
+    'rosbag2', or the sqlite3 ``metadata`` table's last row), parsed; None without one."""
+    import sqlite3
+    import struct
+
+    if storage == 'sqlite3':
+        with sqlite3.connect(f'file:{next(bag.glob("*.db3"))}?mode=ro', uri=True) as conn:
+            rows = conn.execute('SELECT metadata FROM metadata').fetchall()
+        return yaml.safe_load(rows[-1][0]) if rows else None
+    data = next(bag.glob('*.mcap')).read_bytes()
+    found, at = None, 8                                       # after the magic
+    while at + 9 <= len(data):
+        op, length = data[at], struct.unpack_from('<Q', data, at + 1)[0]
+        body = data[at + 9:at + 9 + length]
+        if op == 0x0C:
+            n = struct.unpack_from('<I', body)[0]
+            if body[4:4 + n] == b'rosbag2':
+                entries, k = body[8 + n:], 0
+                while k < len(entries):
+                    key_n = struct.unpack_from('<I', entries, k)[0]
+                    key = entries[k + 4:k + 4 + key_n]
+                    k += 4 + key_n
+                    value_n = struct.unpack_from('<I', entries, k)[0]
+                    if key == b'serialized_metadata':
+                        found = yaml.safe_load(entries[k + 4:k + 4 + value_n].decode())
+                    k += 4 + value_n
+        if op == 0x0F:                                        # DataEnd
+            break
+        at += 9 + length
+    return found
+
+
 @pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
 def test_a_bag_on_a_full_disk_keeps_every_flushed_message_readable(tmp_path, storage):
     with tiny_filesystem(tmp_path / 'full', 320) as full:
@@ -167,6 +200,9 @@ def test_a_bag_on_a_full_disk_keeps_every_flushed_message_readable(tmp_path, sto
         assert sum(counts.values()) == writer.flushed == info['message_count'] > 0
         assert {t['topic_metadata']['name']: t['message_count']
                 for t in info['topics_with_message_count']} == counts
+        # The storage file's own copy of the metadata says the same (rosbag2 reads it when
+        # metadata.yaml is gone: `ros2 bag reindex`).
+        assert _embedded_metadata(partial, storage) == info
 
 
 def test_simulate_sqlite3_on_a_full_disk_keeps_the_partial_bag(tmp_path, capsys):

@@ -25,6 +25,7 @@ import os
 import shutil
 import sqlite3
 from collections.abc import Sequence
+from io import BytesIO
 from pathlib import Path
 
 from rosbags.interfaces import (
@@ -37,7 +38,7 @@ from rosbags.interfaces import (
 )
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.metadata import dump_qos_v9
-from rosbags.rosbag2.storage_mcap import McapWriter
+from rosbags.rosbag2.storage_mcap import McapWriter, write_record, write_string, write_uint32
 from rosbags.rosbag2.storage_sqlite3 import Sqlite3Writer
 from rosbags.typesys import Stores, get_typestore
 
@@ -160,6 +161,21 @@ _MCAP_END = (b'\x0f' + (4).to_bytes(8, 'little') + b'\0' * 4
              + b'\x02' + (20).to_bytes(8, 'little') + b'\0' * 20 + b'\x89MCAP0\r\n')
 
 
+def _mcap_metadata_record(metadata: str) -> bytes:
+    """The mcap Metadata record 'rosbag2' rosbag2 (and rosbags) end a bag's data with: its
+    ``serialized_metadata`` (the storage's copy of the bag's metadata)."""
+    entries = BytesIO()
+    write_string(entries, 'serialized_metadata')
+    write_string(entries, metadata)
+    rec = BytesIO()
+    write_string(rec, 'rosbag2')
+    write_uint32(rec, entries.tell())
+    rec.write(entries.getbuffer())
+    out = BytesIO()
+    write_record(out, 0x0C, rec)
+    return out.getvalue()
+
+
 class _FlushingMcapWriter(McapWriter):
     """rosbags' mcap storage whose open chunk can be written out at any time.
 
@@ -191,20 +207,25 @@ class _FlushingMcapWriter(McapWriter):
     def close(self, version: int, metadata: str) -> None:
         super().close(version, _with_distro(metadata))
 
-    def finish_flushed(self) -> bool:
-        """After a failed write: cut the file back to what was flushed and end it there
-        (readers scan a file without summary); True when the end could be written. The
-        buffered rest is dropped, never written after the end."""
+    def finish_flushed(self, version: int, metadata: str) -> bool:
+        """After a failed write: cut the file back to what was flushed and end it there with
+        rosbag2's metadata record of what it holds (``metadata``: the flushed messages'; readers
+        scan a file without summary); True when the end could be written. When there is no
+        room for the record, the file ends without one (no embedded copy rather than one that
+        does not match). The buffered rest is dropped, never written after the end."""
+        _ = version
         fd = self.bio.fileno()
-        try:
-            os.ftruncate(fd, self.flushed_bytes)
-            os.pwrite(fd, _MCAP_END, self.flushed_bytes)
-            os.fsync(fd)
-            ended = True
-        except OSError:
-            with contextlib.suppress(OSError):
+        ended = False
+        for end in (_mcap_metadata_record(_with_distro(metadata)) + _MCAP_END, _MCAP_END):
+            try:
                 os.ftruncate(fd, self.flushed_bytes)
-            ended = False
+                os.pwrite(fd, end, self.flushed_bytes)
+                os.fsync(fd)
+                ended = True
+                break
+            except OSError:
+                with contextlib.suppress(OSError):
+                    os.ftruncate(fd, self.flushed_bytes)
         os.close(fd)               # the buffer's flush in close() then fails: nothing after
         with contextlib.suppress(OSError, ValueError):
             self.bio.close()
@@ -221,11 +242,21 @@ class _CommittingSqlite3Writer(Sqlite3Writer):
     def close(self, version: int, metadata: str) -> None:
         super().close(version, _with_distro(metadata))
 
-    def finish_flushed(self) -> bool:
+    def finish_flushed(self, version: int, metadata: str) -> bool:
         """After a failed write: roll back what was not committed (the database then holds
-        exactly the flushed messages) and close it; True when it closed cleanly."""
+        exactly the flushed messages), store ``metadata`` (theirs) in its ``metadata`` table as
+        rosbag2 does at close, and close it; True when it closed cleanly. When there is no room
+        for the row it is rolled back too (no embedded copy rather than one that does not
+        match)."""
         try:
             self.conn.rollback()
+            try:
+                self.cursor.execute(
+                    'INSERT INTO metadata(metadata_version, metadata) VALUES(?, ?)',
+                    (version, _with_distro(metadata)))
+                self.conn.commit()
+            except sqlite3.Error:
+                self.conn.rollback()
             self.conn.close()
             return True
         except sqlite3.Error:
@@ -263,9 +294,12 @@ class _FlushableWriter(Writer):
         tmp.write_text(_with_distro(text), encoding='utf-8')
         tmp.replace(self.metapath)
 
-    def flushed_metadata(self, counts: dict[int, int], start_ns: int, end_ns: int) -> str:
+    def flushed_metadata(self, counts: dict[int, int], start_ns: int, end_ns: int
+                         ) -> tuple[str, str]:
         """metadata.yaml text of the messages ``counts`` (connection id -> count) spanning
-        ``start_ns``..``end_ns``: what a recording stopped by a failed write holds."""
+        ``start_ns``..``end_ns`` (what a recording stopped by a failed write holds), and the
+        storage's copy of it (the same mapping without its ``rosbag2_bagfile_information``
+        key, as rosbag2 embeds it in the storage file)."""
         import yaml
 
         storage = self.storage
@@ -295,7 +329,8 @@ class _FlushableWriter(Writer):
             'custom_data': None,
             'ros_distro': ros_distro(),
         }
-        return yaml.safe_dump({'rosbag2_bagfile_information': info}, default_flow_style=False)
+        return (yaml.safe_dump({'rosbag2_bagfile_information': info}, default_flow_style=False),
+                yaml.safe_dump(info, default_flow_style=False).strip())
 
 
 class BagWriter:
@@ -443,11 +478,11 @@ class BagWriter:
         ``<path>.partial/`` with a metadata.yaml that lists them; the failure's message says
         what was kept (or, when even that could not be written, how to recover it)."""
         self._release_reserve()
-        ended = self._storage.finish_flushed()
+        start_ns, end_ns = self._flushed_span
+        text, embedded = self._writer.flushed_metadata(self._flushed_counts, start_ns, end_ns)
+        ended = self._storage.finish_flushed(self._writer.version, embedded)
         written = False
         if ended:
-            start_ns, end_ns = self._flushed_span
-            text = self._writer.flushed_metadata(self._flushed_counts, start_ns, end_ns)
             try:
                 tmp = self.partial / 'metadata.yaml.tmp'
                 tmp.write_text(text, encoding='utf-8')

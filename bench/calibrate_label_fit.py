@@ -1,27 +1,33 @@
 #!/usr/bin/env python3
-"""Calibrate ``cf-recognition label``'s refusal of a sequence that does not fit (``--min-fit``
-without ``--model``) on simulated runs, and measure it on held-out runs.
+"""Calibrate ``cf-recognition label``'s refusal of a sequence that does not fit (the judges'
+``--min-fit`` defaults and the plane judge's force line) on simulated runs, and measure it on
+held-out runs, without and with ``--model``.
 
 Runs (PyBullet, ``cf_sim_bridge``) of the tasks B, short and A, each seed its own run;
-calibration seeds choose the threshold, held-out test seeds only measure it. Per run, the right
-sequence is the task's own (its waypoints' CFs, repeats merged) and the wrong ones are every:
+calibration seeds choose the thresholds, held-out test seeds only measure them. Per run, the
+right sequence is the task's own (its waypoints' CFs, repeats merged) and the wrong ones are
+every:
 
 - substitution of one occurrence by another CF name (of fs v-f e-f f-f ef-2f 2f-2f 3f-3f);
 - swap of two neighbouring occurrences; deletion of one occurrence;
 - insertion of fs or f-f at any place; the first occurrences of another task's sequence.
 
 A wrong sequence that only renames contacts (free space and contact where they were, a contact
-CF given another contact's name, or two contacts swapped) differs from the right one in names
-the wrench alone cannot judge (``label`` without ``--model`` judges contact against free space);
-those are counted apart as ``renaming``, never in the refusal rate.
+CF given another contact's name, or two contacts swapped) is counted apart as ``renaming``;
+among them, those whose every name keeps its plane count (v-f/e-f/f-f for one another,
+ef-2f/2f-2f) as ``renaming, same planes``: the force alone cannot tell those.
 
-Each sequence is aligned as ``label`` does without a model (change points of the wrench, no
-re-estimation); its fit is the lowest segment fit (``cli.label.held_out_fit``). The
-right sequence's labelling is scored against the simulator's truth: where the change points
-put its boundaries wrong (accuracy below ``CORRECT_ACCURACY``) refusing it is what ``label``
-should do, so those runs are counted apart. The threshold is the lowest fit of a right
-sequence labelled correctly over the calibration runs minus ``MARGIN``.
-Table: per set (calibration, test) and kind of sequence, how many are refused at it.
+Each sequence is aligned as ``label`` does: without a model from change points of the wrench,
+with one by the model's Viterbi path (the model: ``train``'s default recipe on the
+calibration runs with the simulator's labels). Each judge of ``label`` (model, contact,
+planes, geometry with the simulator's cube stated) gives the sequence's lowest segment fit.
+The right sequence's labelling is scored against the simulator's truth: where its boundaries
+are wrong (accuracy below ``CORRECT_ACCURACY``) refusing it is what ``label`` should do, so
+those runs are counted apart. A judge's threshold is its lowest fit of a right sequence
+labelled correctly over the calibration runs (both alignments) minus ``MARGIN``; the plane
+judge's force line is the one that best counts the pressed planes of the calibration runs'
+samples (per CF, by the simulator's labels). A sequence is refused when any judge of the row
+finds a segment below its threshold.
 
     nice .venv/bin/python bench/calibrate_label_fit.py [--out DIR] [--docs]
 
@@ -31,6 +37,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import json
 import sys
 import tempfile
 import time
@@ -40,10 +47,14 @@ import numpy as np
 
 from cf_recognition.cli.label import (
     DEFAULT_MIN_DURATION_S,
+    PLANE_FORCE_N,
+    _plane_count,
     compare_with_truth,
     parse_sequence,
+    planes_pressed,
     propose_labels,
 )
+from cf_recognition.core.contact_geometry import ContactGeometryFeatures
 from cf_recognition.errors import CFRecognitionError
 from cf_recognition.io.dataset import load_dataset, load_recording
 
@@ -57,6 +68,9 @@ MARGIN = 0.05
 CORRECT_ACCURACY = 0.97
 RIGHT = 'right, labelled correctly'
 RIGHT_MISALIGNED = 'right, labelled wrongly (refusing is right)'
+RENAMING = 'renaming, other planes'
+RENAMING_SAME = 'renaming, same planes'
+MODES = ('no model', 'model')
 
 
 def task_sequence(task: str) -> list[str]:
@@ -88,7 +102,10 @@ def variants(right: list[str], others: list[list[str]]) -> dict[str, set[tuple[s
     for kind, seqs in out.items():
         for seq in seqs:
             if seq != right_t:
-                kinds['renaming' if is_renaming(seq, right_t) else kind].add(seq)
+                named = kind
+                if is_renaming(seq, right_t):
+                    named = RENAMING_SAME if same_planes(seq, right_t) else RENAMING
+                kinds[named].add(seq)
     return kinds
 
 
@@ -107,84 +124,170 @@ def simulated(out: Path, task: str, seed: int) -> Path:
     return bag
 
 
-def right_fit(bag: Path, recording, start_ns: int, sequence) -> tuple[float, bool]:
-    """The right sequence's lowest fit, and whether its labelling is correct (label accuracy
-    against the simulator's truth at least ``CORRECT_ACCURACY``)."""
-    labelling = propose_labels(recording, list(sequence), start_ns=start_ns)
+JUDGE_SETS = {'no model': (('contact',), ('contact', 'planes'),
+                          ('contact', 'planes', 'geometry')),
+              'model': (('model',), ('model', 'contact', 'planes'),
+                        ('model', 'contact', 'planes', 'geometry'))}
+#: force lines (N) the plane judge's is chosen from
+FORCE_GRID_N = tuple(np.round(np.arange(1.0, 8.01, 0.25), 2))
+
+
+def same_planes(seq, right) -> bool:
+    """A renaming whose every name keeps the plane count of the right one."""
+    return all(_plane_count(a) == _plane_count(b) for a, b in zip(seq, right))
+
+
+def lowest_fits(labelling) -> dict[str, float]:
+    """Per judge the lowest segment fit (1 when it judged no segment)."""
+    out = {}
+    for judge in labelling.judges:
+        fit = judge.fit[~np.isnan(judge.fit)]
+        out[judge.name] = float(fit.min()) if fit.size else 1.0
+    return out
+
+
+def truth_of(bag: Path, recording, labelling) -> np.ndarray:
     truth_set = load_dataset([bag], keep_other=True)
     by_stamp = dict(zip(truth_set.stamps_ns.tolist(), truth_set.labels.tolist()))
     stamps = recording.stamps_ns[labelling.order]
-    truth = np.array([by_stamp.get(t, 'other') for t in stamps.tolist()], dtype=str)
-    accuracy = compare_with_truth(labelling, truth, DEFAULT_MIN_DURATION_S)['accuracy']
-    return float(np.min(labelling.fit)), accuracy is not None and accuracy >= CORRECT_ACCURACY
+    return np.array([by_stamp.get(t, 'other') for t in stamps.tolist()], dtype=str)
 
 
-def lowest_fit(recording, start_ns: int, sequence) -> float:
-    """The lowest segment fit of ``sequence`` on the recording; -1 when ``label`` refuses the
-    sequence itself (a CF named twice in a row) or cannot align it."""
+def judged(recording, start_ns: int, sequence, model) -> dict[str, float] | None:
+    """The judges' lowest fits of ``sequence``; None when ``label`` refuses the sequence
+    itself (a CF named twice in a row) or cannot align it."""
     try:
         names = parse_sequence(' '.join(sequence))
-        labelling = propose_labels(recording, names, start_ns=start_ns)
+        labelling = propose_labels(recording, names, model=model, start_ns=start_ns,
+                                   geometry=ContactGeometryFeatures())
     except CFRecognitionError:
-        return -1.0
-    return float(np.min(labelling.fit))
+        return None
+    return lowest_fits(labelling)
+
+
+def force_line(bags) -> tuple[float, dict[float, float]]:
+    """The force line of FORCE_GRID_N whose pressed-plane counts (each run's free-space wrench
+    from its fs samples as bias) agree best with the CFs' plane counts, averaged over CFs."""
+    wrench, quat, fixq, labels = [], [], [], []
+    for bag in bags:
+        ds = load_dataset([bag], keep_other=True)
+        free = ds.labels == 'fs'
+        wrench.append(ds.wrench - np.median(ds.wrench[free], axis=0))
+        quat.append(ds.quaternion)
+        fixq.append(ds.fixture_quaternion)
+        labels.append(ds.labels)
+    w, q, fq, y = (np.concatenate(v) for v in (wrench, quat, fixq, labels))
+    scores = {}
+    for line in FORCE_GRID_N:
+        pressed = planes_pressed(w, q, fq, None, line)
+        per_cf = [np.mean(pressed[y == cf] == _plane_count(cf)) for cf in NAMES
+                  if np.any(y == cf)]
+        scores[float(line)] = float(np.mean(per_cf))
+    best = max(scores, key=lambda k: (scores[k], -k))
+    return best, scores
+
+
+def train_model(bags):
+    from cf_recognition.training import DEFAULT, train
+    dataset = load_dataset(list(bags))
+    model, _ = train(dataset, DEFAULT)
+    return model
+
+
+def refused(fits: dict[str, float] | None, judges, thresholds: dict[str, float]) -> bool:
+    return fits is None or any(fits[j] < thresholds[j] for j in judges)
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     parser.add_argument('--out', type=Path, default=None)
     parser.add_argument('--docs', action='store_true',
-                        help='write the table into docs/results.md')
+                        help='write the tables into docs/results.md')
     args = parser.parse_args(argv)
     out = args.out or Path(tempfile.mkdtemp(prefix='cf_label_fit_'))
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     sequences = {task: task_sequence(task) for task in CALIBRATION_SEEDS}
-    fits: dict[str, dict[str, list[float]]] = {'calibration': collections.defaultdict(list),
-                                               'test': collections.defaultdict(list)}
-    for role, seeds in (('calibration', CALIBRATION_SEEDS), ('test', TEST_SEEDS)):
-        for task, task_seeds in seeds.items():
+    bags = {role: [(task, seed, simulated(out, task, seed)) for task, task_seeds in seeds.items()
+                   for seed in task_seeds]
+            for role, seeds in (('calibration', CALIBRATION_SEEDS), ('test', TEST_SEEDS))}
+    line, scores = force_line([bag for _, _, bag in bags['calibration']])
+    model = train_model([bag for _, _, bag in bags['calibration']])
+    # records[role][mode][kind]: per sequence the judges' lowest fits (None: refused itself)
+    records: dict = {role: {mode: collections.defaultdict(list) for mode in MODES}
+                     for role in bags}
+    for role, runs in bags.items():
+        for task, seed, bag in runs:
             right = sequences[task]
-            others = [s for t, s in sequences.items() if t != task]
-            kinds = variants(right, others)
-            for seed in task_seeds:
-                bag = simulated(out, task, seed)
-                recording, start_ns = load_recording(bag)
-                fit, correct = right_fit(bag, recording, start_ns, right)
-                fits[role][RIGHT if correct else RIGHT_MISALIGNED].append(fit)
+            kinds = variants(right, [s for t, s in sequences.items() if t != task])
+            recording, start_ns = load_recording(bag)
+            for mode, m in (('no model', None), ('model', model)):
+                labelling = propose_labels(recording, list(right), model=m, start_ns=start_ns,
+                                           geometry=ContactGeometryFeatures())
+                accuracy = compare_with_truth(labelling, truth_of(bag, recording, labelling),
+                                              DEFAULT_MIN_DURATION_S)['accuracy']
+                correct = accuracy is not None and accuracy >= CORRECT_ACCURACY
+                fits = lowest_fits(labelling)
+                records[role][mode][RIGHT if correct else RIGHT_MISALIGNED].append(fits)
                 for kind, seqs in kinds.items():
                     for seq in sorted(seqs):
-                        fits[role][kind].append(lowest_fit(recording, start_ns, seq))
-                print(f'{role} {task} seed {seed}: right {fit:.3f} (labelling '
-                      f'{"correct" if correct else "wrong"})', file=sys.stderr, flush=True)
-    threshold = min(fits['calibration'][RIGHT]) - MARGIN
-    header = ['set', 'sequences', 'count', 'refused', 'lowest fit: median', 'max']
+                        records[role][mode][kind].append(judged(recording, start_ns, seq, m))
+                print(f'{role} {task} seed {seed} {mode}: right '
+                      + ', '.join(f'{j} {v:.3f}' for j, v in fits.items())
+                      + f' (labelling {"correct" if correct else "wrong"}, '
+                        f'{time.perf_counter() - t0:.0f} s)', file=sys.stderr, flush=True)
+    (out / 'label_fits.json').write_text(json.dumps(records))
+    rights = [f for mode in MODES for f in records['calibration'][mode][RIGHT]]
+    thresholds = {j: min(f[j] for f in rights if j in f) - MARGIN
+                  for j in ('model', 'contact', 'planes', 'geometry')}
+    header = ['set', 'alignment', 'judges', 'right accepted', 'right misaligned refused',
+              'wrong refused (no renamings)', 'renamings refused', 'same-planes renamings refused',
+              'all wrong refused']
     rows = []
-    for role in ('calibration', 'test'):
-        for kind, values in fits[role].items():
-            v = np.asarray(values)
-            refused = int(np.count_nonzero(v < threshold))
-            rows.append([role, kind, str(v.size), f'{refused} ({100 * refused / v.size:.1f}%)',
-                         f'{np.median(v):.3f}', f'{np.max(v):.3f}'])
-        wrong = np.concatenate([np.asarray(v) for k, v in fits[role].items()
-                                if k not in (RIGHT, RIGHT_MISALIGNED, 'renaming')])
-        refused = int(np.count_nonzero(wrong < threshold))
-        rows.append([role, 'all wrong but renamings', str(wrong.size),
-                     f'{refused} ({100 * refused / wrong.size:.1f}%)',
-                     f'{np.median(wrong):.3f}', f'{np.max(wrong):.3f}'])
-    widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(header)]
-    lowest = min(fits['calibration'][RIGHT])
-    print(f'threshold (lowest fit of a right sequence labelled correctly in the calibration '
-          f'runs, {lowest:.3f}, - {MARGIN}): {threshold:.3f}')
-    print('  '.join(h.ljust(w) for h, w in zip(header, widths)))
-    for r in rows:
-        print('  '.join(c.ljust(w) for c, w in zip(r, widths)))
-    print(f'took {time.perf_counter() - t0:.0f} s; bags in {out}')
+    for role in bags:
+        for mode in MODES:
+            rec = records[role][mode]
+            for judges in JUDGE_SETS[mode]:
+                def count(kinds, want_refused=True):
+                    values = [f for k in kinds for f in rec.get(k, [])]
+                    n = sum(refused(f, judges, thresholds) == want_refused for f in values)
+                    return f'{n}/{len(values)}' + (f' ({100 * n / len(values):.1f}%)'
+                                                    if values else '')
+                wrong = [k for k in rec if k not in (RIGHT, RIGHT_MISALIGNED, RENAMING,
+                                                     RENAMING_SAME)]
+                rows.append([role, mode, '+'.join(judges), count([RIGHT], False),
+                             count([RIGHT_MISALIGNED]), count(wrong),
+                             count([RENAMING, RENAMING_SAME]), count([RENAMING_SAME]),
+                             count(wrong + [RENAMING, RENAMING_SAME])])
+    detail_header = ['set', 'alignment', 'sequences', 'count', 'refused (all judges)']
+    detail = []
+    for role in bags:
+        for mode in MODES:
+            for kind, values in records[role][mode].items():
+                n = sum(refused(f, JUDGE_SETS[mode][-1], thresholds) for f in values)
+                detail.append([role, mode, kind, str(len(values)), f'{n}'])
+    lines = [f'plane judge force line calibrated: {line:g} N (label uses PLANE_FORCE_N = '
+             f'{PLANE_FORCE_N:g} N; per-CF agreement there {scores.get(PLANE_FORCE_N, 0):.3f}, at '
+             f'the best {scores[line]:.3f})',
+             'thresholds (lowest fit of a right sequence labelled correctly in the calibration '
+             f'runs - {MARGIN}): ' + ', '.join(f'{j} {v:.3f}' for j, v in thresholds.items())]
+    text = '\n'.join(lines)
+    print(text)
+    for hdr, body in ((header, rows), (detail_header, detail)):
+        widths = [max(len(h), *(len(r[i]) for r in body)) for i, h in enumerate(hdr)]
+        print('  '.join(h.ljust(w) for h, w in zip(hdr, widths)))
+        for r in body:
+            print('  '.join(c.ljust(w) for c, w in zip(r, widths)))
+        print()
+    print(f'took {time.perf_counter() - t0:.0f} s; bags and the fits (label_fits.json) in '
+          f'{out}')
     if args.docs:
         sys.path.insert(0, str(Path(__file__).resolve().parent))
         from results_page import markdown_table, write_section
         write_section('docs/results.md', 'label-fit', 'label: refusing a sequence that does not '
-                      'fit', f'Threshold {threshold:.3f}.\n\n' + markdown_table(header, rows))
+                      'fit', '\n\n'.join(lines) + '\n\n' + markdown_table(header, rows)
+                      + '\n\nPer kind of sequence, every judge of the alignment:\n\n'
+                      + markdown_table(detail_header, detail))
     return 0
 
 

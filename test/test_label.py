@@ -164,3 +164,111 @@ def test_without_a_model_a_sequence_that_does_not_fit_is_refused(tmp_path, capsy
     assert status == 2 and 'does not fit the recording' in err, err
     assert len(err.strip().splitlines()) == 1
     assert not seg.exists() and not seg.with_suffix('.png').exists()
+
+
+def _quaternion(axis, angle_deg: float) -> np.ndarray:
+    axis = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
+    half = np.radians(angle_deg) / 2
+    return np.append(np.sin(half) * axis, np.cos(half))
+
+
+def _corner_samples(visits, seed: int = 5) -> dict:
+    """A 70-mm cube held at its centre against the corner of the stand at the origin (floor
+    z = 0, walls x = 0 and y = 0, free space at x, y < 0 and z > 0), physically consistent:
+    per visit (cf, pose of the touching features, the planes' normal forces in N) the tool
+    pose that puts exactly those vertices on those planes, pressing with those forces."""
+    from cf_recognition.core.contact_geometry import ObjectGeometry, _rotations
+
+    poses = {'fs': ((1, 0, 0), 0.0, ()), 'v-f': ((1, 1, 0), 12.0, ('floor',)),
+             'e-f': ((1, 0, 0), 12.0, ('floor',)), 'f-f': ((1, 0, 0), 0.0, ('floor',)),
+             'ef-2f': ((0, 0, 1), 12.0, ('floor', 'wall_x')),
+             '2f-2f': ((1, 0, 0), 0.0, ('floor', 'wall_x')),
+             '3f-3f': ((1, 0, 0), 0.0, ('floor', 'wall_x', 'wall_y'))}
+    rng = np.random.default_rng(seed)
+    vertices = ObjectGeometry.cube(0.07).vertices_in_tool()
+    wrench, position, quat, labels = [], [], [], []
+    for cf, n, forces in visits:
+        axis, angle, planes = poses[cf]
+        q = _quaternion(axis, angle)
+        v = vertices @ _rotations(q[None, :])[0].T
+        # each touched plane 0.2 mm into its nearest vertex, the others 50 mm away
+        centre = np.array([-0.05 - v[:, 0].max(), -0.05 - v[:, 1].max(), 0.05 - v[:, 2].min()])
+        for plane, axis_k, sign in (('floor', 2, 1), ('wall_x', 0, -1), ('wall_y', 1, -1)):
+            if plane in planes:
+                extreme = v[:, axis_k].min() if sign > 0 else v[:, axis_k].max()
+                centre[axis_k] = -extreme - sign * 0.0002
+        force_base = np.zeros(3)
+        for plane, f in zip(planes, forces):
+            force_base += {'floor': (0, 0, f), 'wall_x': (-f, 0, 0), 'wall_y': (0, -f, 0)}[plane]
+        force_tool = _rotations(q[None, :])[0].T @ force_base
+        wrench.append(np.hstack([force_tool + 0.3 * rng.standard_normal((n, 3)),
+                                 0.02 * rng.standard_normal((n, 3))]))
+        position.append(centre + 2e-5 * rng.standard_normal((n, 3)))
+        wobble = np.stack([_quaternion(axis, angle + a) for a in
+                           0.01 * rng.standard_normal(n)])      # the encoders' noise
+        quat.append(wobble)
+        labels += [cf] * n
+    from test_dataset import PERIOD_NS, START_NS
+    return {'stamps_ns': START_NS + PERIOD_NS * np.arange(len(labels), dtype=np.int64),
+            'wrench': np.vstack(wrench), 'position': np.vstack(position),
+            'quaternion': np.vstack(quat), 'labels': np.array(labels)}
+
+
+CORNER = (('fs', 80, ()), ('f-f', 80, (15.0,)), ('2f-2f', 80, (15.0, 10.0)),
+          ('f-f', 80, (15.0,)), ('fs', 80, ()), ('v-f', 80, (10.0,)), ('fs', 80, ()))
+CORNER_RIGHT = 'fs f-f 2f-2f f-f fs v-f fs'
+#: the stand at the base frame's origin, as the recording has no fixture topic
+STAND = ('--fixture-pose', '0,0,0,0,0,0,1')
+
+
+@pytest.fixture(scope='module')
+def corner_bag(tmp_path_factory) -> Path:
+    return write_bag(tmp_path_factory.mktemp('corner') / 'run', _corner_samples(CORNER))
+
+
+def test_each_segment_s_cf_is_judged_by_its_planes_and_the_stated_geometry(tmp_path, capsys,
+                                                                           corner_bag):
+    """Free space and contact where they are, only contact names changed: the force along the
+    stand's planes' normals tells a one-plane CF from a two-plane one with no model and no
+    geometry; the stated object's vertices on each plane tell f-f from v-f."""
+    seg = tmp_path / 'seg.csv'
+    geometry = ('--object-sides', '0.07')
+    status, out, err = _cli(capsys, 'label', corner_bag, '--sequence', CORNER_RIGHT, *STAND,
+                            *geometry, '--out', seg, '--no-plot', '--json')
+    assert status == 0, err
+    result = json.loads(out)
+    assert set(result['judges']) == {'contact', 'planes', 'geometry'}
+    for segment in result['segments']:
+        assert min(segment['fits'].values()) >= 0.9, segment
+    # 2f-2f named 3f-3f: three planes where two push
+    wrong = CORNER_RIGHT.replace('2f-2f', '3f-3f')
+    status, _, err = _cli(capsys, 'label', corner_bag, '--sequence', wrong, *STAND, '--out', seg)
+    assert status == 2 and "CF 3 of the sequence, '3f-3f'" in err and 'planes' in err, err
+    assert '2 planes 100%' in err and len(err.strip().splitlines()) == 1
+    # v-f named f-f: one plane either way; the stated cube has 1 vertex there, not 4
+    wrong = CORNER_RIGHT.replace('v-f', 'f-f')
+    status, _, err = _cli(capsys, 'label', corner_bag, '--sequence', wrong, *STAND, '--out',
+                          seg, '--no-plot')
+    assert status == 0, err                 # what the force alone cannot tell
+    status, _, err = _cli(capsys, 'label', corner_bag, '--sequence', wrong, *STAND, *geometry,
+                          '--out', seg)
+    assert status == 2 and "CF 6 of the sequence, 'f-f'" in err and 'vertices' in err, err
+    assert 'v-f 100%' in err
+    assert not seg.with_suffix('.png').exists()
+
+
+def test_without_the_stand_s_pose_the_planes_are_not_judged(tmp_path, capsys, corner_bag):
+    seg = tmp_path / 'seg.csv'
+    status, out, err = _cli(capsys, 'label', corner_bag, '--sequence',
+                            CORNER_RIGHT.replace('2f-2f', '3f-3f'), '--out', seg, '--no-plot')
+    assert status == 0, err
+    assert 'judged by contact' in out and 'planes' not in out
+    status, _, err = _cli(capsys, 'label', corner_bag, '--sequence', CORNER_RIGHT,
+                          '--object-sides', '0.07', '--out', seg)
+    assert status == 2 and 'no fixture pose' in err, err
+    status, _, err = _cli(capsys, 'label', corner_bag, '--sequence', CORNER_RIGHT, *STAND,
+                          '--object-sides', '0.2', '--out', seg)
+    assert status == 2 and 'inside plane' in err and len(err.strip().splitlines()) == 1, err
+    status, _, err = _cli(capsys, 'label', corner_bag, '--sequence', CORNER_RIGHT,
+                          '--tool-to-object', '0,0,0,0,0,0,1', '--out', seg)
+    assert status == 2 and '--object-sides' in err, err

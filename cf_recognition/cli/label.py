@@ -13,12 +13,24 @@ the least-squares piecewise-constant fit with as many segments as the sequence h
 Writes the segmentation file (rows ``start,end,cf`` in seconds from the bag start, which
 ``train --labels`` reads; boundaries halfway between the last sample of one CF and the first of
 the next), a Figure-2-style PNG with the proposed bands, and prints per boundary a confidence
-(``core.alignment.boundary_confidence``) and per segment its fit: with ``--model``, the
-fraction of its samples the model, over all its CFs, names as the segment's CF; without, the
-fraction that agree with its name on contact against free space (:func:`held_out_fit`: a
-model fitted on the proposed labels would fit any sequence). A segment whose fit is below
-``--min-fit`` means the sequence does not fit the recording there: an error naming it, and
-nothing is written. ``--sequence`` may not name ``unknown``, ``other`` or a CF twice in a
+(``core.alignment.boundary_confidence``) and per segment its fit to each judge of its CF:
+the fraction of its samples that look like its CF (a model fitted on the proposed labels
+would fit any sequence, so none judges itself):
+
+- ``model`` (with ``--model``): the samples the model, over all its CFs, names as its CF;
+- ``contact``: contact against free space, against the other segments' loads
+  (:func:`held_out_fit`);
+- ``planes`` (when the recording carries the stand's pose, or ``--fixture-pose``): how many
+  of the stand's planes push the object, from the force along each plane's normal
+  (:func:`plane_fit`; free space none, v-f/e-f/f-f one, ef-2f/2f-2f two, 3f-3f three);
+- ``geometry`` (with ``--object-sides``/``--tool-to-object``, the part as ``train --preset
+  geometry`` takes it): how many of its vertices lie on each plane, from the measured pose
+  (:func:`geometry_fit`; a vertex, an edge, a face).
+
+Without a model or geometry, CFs of one plane count (v-f, e-f, f-f; ef-2f, 2f-2f) cannot be
+told apart. A segment whose fit to any judge is below its ``--min-fit`` means the sequence
+does not fit the recording there: an error naming it, the judge and what its samples look
+like, and nothing is written. ``--sequence`` may not name ``unknown``, ``other`` or a CF twice in a
 row. ``--labels-topic`` compares with a ground-truth topic (label accuracy and
 boundary errors).
 """
@@ -73,6 +85,22 @@ def parse_sequence(text: str) -> list[str]:
 
 
 @dataclass
+class Judge:
+    """One way of judging whether each segment is the CF its name says.
+
+    ``fit`` (K,): per segment the fraction of its samples that agree with its name (NaN where
+    this judge cannot tell: a CF name it does not know); ``looks`` per segment what its samples
+    look like to it (name -> samples); ``min_fit`` the default threshold.
+    """
+
+    name: str
+    by: str
+    fit: np.ndarray
+    looks: list[dict]
+    min_fit: float
+
+
+@dataclass
 class Labelling:
     """A proposed segmentation of one recording (samples in log-time order).
 
@@ -91,6 +119,8 @@ class Labelling:
     rounds_run: int
     boundary_shift_s: list[float] = field(default_factory=list)
     winners: list[dict] = field(default_factory=list)
+    #: every judge of the segments' CFs (``fit``/``winners`` are the first one's)
+    judges: list[Judge] = field(default_factory=list)
 
     def segments(self) -> list[tuple[float, float, str]]:
         """(start_s, end_s, cf) per occurrence: boundaries halfway between two samples."""
@@ -150,7 +180,8 @@ def held_out_fit(wrench: np.ndarray, starts: np.ndarray, ends: np.ndarray,
     varies between runs and poses, so the line is the recording's own), or, when the sequence
     has no other segment of one kind, above ``CONTACT_FORCE_STDS`` run-to-run force errors.
     The fit is the fraction of the segment's samples that agree with its name. Which contact
-    CF a segment is cannot be told this way: only ``--model`` judges contact names.
+    CF a segment is cannot be told this way (:func:`plane_fit`, :func:`geometry_fit` and the
+    model judge that).
     """
     from cf_recognition.cli.trainer import DEFAULT_WRENCH_BIAS_STD
 
@@ -175,6 +206,101 @@ def held_out_fit(wrench: np.ndarray, starts: np.ndarray, ends: np.ndarray,
     return np.array(fits), winners
 
 
+#: per CF the number of the object's vertices on each stand plane it touches, sorted (the
+#: CF vocabulary of docs/architecture.md, as the simulator's labeller counts them): a vertex,
+#: an edge or a face on one plane; an edge and a face, or a face on each of two planes; a
+#: face on each of three
+VERTICES_ON_PLANES = {FREE_SPACE: (), 'v-f': (1,), 'e-f': (2,), 'f-f': (4,), 'ef-2f': (2, 4),
+                      '2f-2f': (4, 4), '3f-3f': (4, 4, 4)}
+#: a plane of the stand pushes the object when the contact force along its normal (into free
+#: space) exceeds this (N), as bench/calibrate_label_fit.py calibrates it on simulated runs
+PLANE_FORCE_N = 3.5
+#: the default --min-fit of the plane count and of the stated geometry, as
+#: bench/calibrate_label_fit.py calibrates them
+DEFAULT_MIN_FIT_PLANES = 0.8
+DEFAULT_MIN_FIT_GEOMETRY = 0.8
+
+
+def _plane_count(cf: str) -> int | None:
+    counts = VERTICES_ON_PLANES.get(cf)
+    return None if counts is None else len(counts)
+
+
+def planes_pressed(wrench: np.ndarray, quaternion: np.ndarray, fixture_quaternion: np.ndarray,
+                   bias=None, force_n: float = PLANE_FORCE_N) -> np.ndarray:
+    """(n,) per sample how many of the stand's planes push the object: the measured force less
+    ``bias`` (the wrench in free space, (6,); default none), turned into the stand's frame,
+    along each plane's normal (``CORNER_PLANES``), above ``force_n``. Needs no training and no
+    geometry: a CF's plane count is what it is named by (free space none, v-f/e-f/f-f one,
+    ef-2f/2f-2f two, 3f-3f three)."""
+    from cf_recognition.core.contact_geometry import ContactGeometryFeatures
+
+    w = np.asarray(wrench, dtype=np.float64)
+    if bias is not None:
+        w = w - np.asarray(bias, dtype=np.float64)
+    forces = ContactGeometryFeatures().normal_forces(w, quaternion, fixture_quaternion)
+    return np.count_nonzero(forces > force_n, axis=1)
+
+
+def geometry_cfs(features, position: np.ndarray, quaternion: np.ndarray,
+                 fixture_position: np.ndarray, fixture_quaternion: np.ndarray) -> np.ndarray:
+    """(n,) per sample the CF the stated object's pose names (``OTHER`` where the vertex
+    counts name none): per plane of the stand, the vertices within ``features.cap_m`` of it
+    (``core.contact_geometry``), against ``VERTICES_ON_PLANES``."""
+    d = features.vertex_distances(position, quaternion, fixture_position, fixture_quaternion)
+    counts = np.sort(np.count_nonzero(d < features.cap_m, axis=2), axis=1)       # (n, k)
+    k = counts.shape[1]
+    names = np.full(counts.shape[0], OTHER, dtype=object)
+    for cf, on_planes in VERTICES_ON_PLANES.items():
+        if len(on_planes) <= k:
+            expected = np.array((0,) * (k - len(on_planes)) + on_planes)
+            names[np.all(counts == expected, axis=1)] = cf
+    return names.astype(str)
+
+
+def _judged(per_sample: np.ndarray, starts, ends, sequence, expected) -> tuple[np.ndarray,
+                                                                                list[dict]]:
+    """Per segment the fraction of ``per_sample`` values equal to ``expected(cf)`` (NaN when
+    it is None: a name the judge does not know), and the values' counts."""
+    fits, looks = [], []
+    for s, e, cf in zip(starts, ends, sequence):
+        values, counts = np.unique(per_sample[s:e], return_counts=True)
+        looks.append({str(v): int(c) for v, c in sorted(zip(values, counts),
+                                                       key=lambda vc: -vc[1])})
+        want = expected(cf)
+        fits.append(np.nan if want is None or e <= s else float(np.mean(per_sample[s:e] == want)))
+    return np.array(fits), looks
+
+
+def plane_fit(wrench: np.ndarray, quaternion: np.ndarray, fixture_quaternion: np.ndarray,
+              starts, ends, sequence, force_n: float = PLANE_FORCE_N
+              ) -> tuple[np.ndarray, list[dict]]:
+    """Per segment the fraction of its samples whose pressed-plane count
+    (:func:`planes_pressed`) is its CF's (NaN for a CF name of no known plane count). The
+    sensor's free-space wrench (its run offset) is the median over the *other* free-space
+    segments, as :func:`held_out_fit` takes its line; none when the sequence has no other."""
+    labels = _labels_of(starts, ends, sequence)
+    free = labels == FREE_SPACE
+    pressed = np.zeros(len(labels), dtype=np.intp)
+    for s, e in zip(starts, ends):
+        rest = free.copy()
+        rest[s:e] = False
+        bias = np.median(wrench[rest], axis=0) if rest.any() else None
+        pressed[s:e] = planes_pressed(wrench[s:e], quaternion[s:e], fixture_quaternion[s:e],
+                                      bias, force_n)
+    words = ['no plane', '1 plane'] + [f'{n} planes' for n in range(2, 4)]
+    fit, looks = _judged(pressed, starts, ends, sequence, _plane_count)
+    return fit, [{words[int(v)] if int(v) < len(words) else f'{v} planes': c
+                  for v, c in look.items()} for look in looks]
+
+
+def geometry_fit(names: np.ndarray, starts, ends, sequence) -> tuple[np.ndarray, list[dict]]:
+    """Per segment the fraction of its samples whose pose names its CF (:func:`geometry_cfs`;
+    NaN for a CF name outside ``VERTICES_ON_PLANES``)."""
+    return _judged(names, starts, ends, sequence,
+                   lambda cf: cf if cf in VERTICES_ON_PLANES else None)
+
+
 def _labels_of(starts: np.ndarray, ends: np.ndarray, sequence: Sequence[str]) -> np.ndarray:
     labels = np.empty(int(ends[-1]), dtype=object)
     for s, e, cf in zip(starts, ends, sequence):
@@ -186,20 +312,27 @@ def propose_labels(dataset, sequence: Sequence[str], model=None, rounds: int = 0
                    min_duration_s: float = DEFAULT_MIN_DURATION_S, components=1,
                    reg_covar: float = 1e-6, seed: int = 0,
                    confidence_window_s: float = DEFAULT_CONFIDENCE_WINDOW_S,
-                   start_ns: int = 0) -> Labelling:
+                   start_ns: int = 0, geometry=None) -> Labelling:
     """Forced alignment of ``dataset`` (one recording, from ``io.dataset.load_recording``).
 
     With ``model`` (a CFModel holding every CF of ``sequence``) the first alignment is the
     Viterbi path of its log-likelihoods; without, the change-point bootstrap. Each of ``rounds``
     re-estimation rounds fits a model (``components`` per CF) on the current labels and realigns;
-    it stops early when no boundary moves. Fit and confidence come from the given model, or
-    without one from the last model fitted (the change points' own fit when ``rounds`` is 0).
+    it stops early when no boundary moves. Confidence comes from the given model, or without
+    one from the last model fitted (the change points' own fit when ``rounds`` is 0).
+
+    Each segment's CF is judged (``Labelling.judges``, :data:`JUDGES`): by the given model
+    (the fraction of its samples the model names as its CF); by contact against free space
+    (:func:`held_out_fit`); when the recording carries the stand's pose, by how many planes
+    push the object (:func:`plane_fit`); and with ``geometry`` (a
+    ``core.contact_geometry.ContactGeometryFeatures`` of the stated object), by how many of
+    its vertices lie on each plane (:func:`geometry_fit`; GeometryError when the recorded
+    poses cannot fit the object).
     """
     from cf_recognition.core.alignment import (
         AlignmentError,
         boundary_confidence,
         change_point_segmentation,
-        segment_fit,
         viterbi_align,
     )
     from cf_recognition.training import DEFAULT, Fixed, train
@@ -267,47 +400,69 @@ def propose_labels(dataset, sequence: Sequence[str], model=None, rounds: int = 0
     judge = model if model is not None else last_model
     E, columns = emissions(judge)
     labels = _labels_of(alignment.starts, alignment.ends, sequence)
+    starts, ends = alignment.starts, alignment.ends
+    judges = []
     if model is not None:
-        fit = segment_fit(E, alignment, columns)
         winner = np.argmax(E, axis=1)
-        names = list(judge.labels)
-        winners = []
-        for s, e in zip(alignment.starts, alignment.ends):
-            values, counts = np.unique(winner[s:e], return_counts=True)
-            winners.append({names[v]: int(c) for v, c in sorted(zip(values, counts),
-                                                              key=lambda vc: -vc[1])})
-    else:
-        fit, winners = held_out_fit(ds.wrench, alignment.starts, alignment.ends, sequence)
-    return Labelling(sequence=sequence, time_s=time_s, order=order, starts=alignment.starts,
-                     ends=alignment.ends, labels=labels,
+        names = np.asarray(judge.labels, dtype=str)
+        fit, looks = _judged(names[winner], starts, ends, sequence,
+                             lambda cf: cf if cf in names else None)
+        judges.append(Judge('model', 'the given model', fit, looks, DEFAULT_MIN_FIT))
+    fit, looks = held_out_fit(ds.wrench, starts, ends, sequence)
+    judges.append(Judge('contact', 'contact or free space, against the other segments\' loads',
+                        fit, looks, DEFAULT_MIN_FIT_CONTACT))
+    fixture = ds.fixture
+    if fixture is not None:
+        fit, looks = plane_fit(ds.wrench, ds.quaternion, fixture[1], starts, ends, sequence)
+        judges.append(Judge('planes', 'how many stand planes push the object (the force '
+                            'along each plane\'s normal)', fit, looks, DEFAULT_MIN_FIT_PLANES))
+    if geometry is not None:
+        if fixture is None:
+            raise CFRecognitionError(
+                'the stated object geometry is judged against the stand\'s planes, but the '
+                'recording has no fixture pose (no /sim/fixture_pose topic): give it with '
+                '--fixture-pose')
+        from cf_recognition.core.contact_geometry import GeometryError
+        try:
+            geometry.check_fits(ds.position, ds.quaternion, fixture[0], fixture[1],
+                                where=str(dataset.paths[0]))
+        except GeometryError as err:
+            raise CFRecognitionError(str(err)) from err
+        fit, looks = geometry_fit(geometry_cfs(geometry, ds.position, ds.quaternion,
+                                               fixture[0], fixture[1]), starts, ends, sequence)
+        judges.append(Judge('geometry', 'the object\'s vertices on each stand plane (the '
+                            'stated geometry and the measured pose)', fit, looks,
+                            DEFAULT_MIN_FIT_GEOMETRY))
+    first = judges[0]
+    return Labelling(sequence=sequence, time_s=time_s, order=order, starts=starts, ends=ends,
+                     labels=labels,
                      boundary_confidence=boundary_confidence(E, alignment, columns, window),
-                     fit=fit,
-                     fit_by='the given model' if model is not None else
-                     'contact or free space, against the other segments\' loads (give '
-                     '--model to judge the contact CFs\' names too)',
-                     rounds_run=rounds_run, boundary_shift_s=shifts, winners=winners)
+                     fit=first.fit, fit_by=first.by, rounds_run=rounds_run,
+                     boundary_shift_s=shifts, winners=first.looks, judges=judges)
 
 
-def check_fit(labelling: Labelling, min_fit: float) -> None:
-    """CFRecognitionError naming every segment whose fit is below ``min_fit``."""
-    bad = np.flatnonzero(labelling.fit < min_fit)
-    if bad.size == 0:
-        return
-    segments = labelling.segments()
+def check_fit(labelling: Labelling, min_fit: float | None = None) -> None:
+    """CFRecognitionError naming every segment a judge finds below its threshold (``min_fit``
+    for every judge, default each judge's own), and why: what its samples look like."""
     parts = []
-    for k in bad:
-        start, end, cf = segments[k]
-        n = int(labelling.ends[k] - labelling.starts[k])
-        top = ', '.join(f'{name} {100 * c / n:.0f}%'
-                        for name, c in list(labelling.winners[k].items())[:3])
-        parts.append(f'CF {k + 1} of the sequence, {cf!r} ({start:.2f}-{end:.2f} s): '
-                     f'{100 * labelling.fit[k]:.0f}% of its samples look like {cf} (they look '
-                     f'like: {top})')
+    segments = labelling.segments()
+    for judge in labelling.judges:
+        line = judge.min_fit if min_fit is None else min_fit
+        for k in np.flatnonzero(np.nan_to_num(judge.fit, nan=1.0) < line):
+            start, end, cf = segments[k]
+            n = int(labelling.ends[k] - labelling.starts[k])
+            top = ', '.join(f'{name} {100 * c / n:.0f}%'
+                            for name, c in list(judge.looks[k].items())[:3])
+            parts.append(f'CF {k + 1} of the sequence, {cf!r} ({start:.2f}-{end:.2f} s): '
+                         f'by {judge.by}, {100 * judge.fit[k]:.0f}% of its samples look like '
+                         f'{cf} (below {line:g}; they look like: {top})')
+    if not parts:
+        return
+    judged = ', '.join(j.name for j in labelling.judges)
     raise CFRecognitionError(
-        f'the sequence does not fit the recording (fit judged by {labelling.fit_by}, '
-        f'--min-fit {min_fit:g}): ' + '; '.join(parts) +
-        '. Check the sequence against the recording (a CF missing or out of order?)'
-        + ('' if labelling.fit_by == 'the given model' else
+        f'the sequence does not fit the recording (judged by {judged}): ' + '; '.join(parts) +
+        '. Check the sequence against the recording (a CF missing, out of order or misnamed?)'
+        + ('' if labelling.judges[0].name == 'model' else
            ', or the boundaries found are off: try --rounds 3, or --model'))
 
 
@@ -385,7 +540,29 @@ def check_outputs(args) -> Path | None:
     return png
 
 
+def object_geometry(sides, tool_to_object):
+    """The ContactGeometryFeatures of --object-sides/--tool-to-object (None without sides)."""
+    from cf_recognition.core.contact_geometry import (
+        ContactGeometryFeatures,
+        GeometryError,
+        ObjectGeometry,
+    )
+    if sides is None:
+        if tool_to_object is not None:
+            raise CFRecognitionError('--tool-to-object places the object of --object-sides: '
+                                     'give its sides too')
+        return None
+    t = tool_to_object if tool_to_object is not None else (0, 0, 0, 0, 0, 0, 1)
+    try:
+        return ContactGeometryFeatures(ObjectGeometry(tuple(sides), tuple(t[:3]),
+                                                      tuple(t[3:])))
+    except GeometryError as err:
+        raise CFRecognitionError(f'--object-sides/--tool-to-object: {err}') from err
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from cf_recognition.cli.trainer import _object_sides, _tool_to_object
+
     parser.add_argument('bag', metavar='BAG', help='rosbag2 recording to label')
     parser.add_argument('--sequence', required=True, metavar='"CF CF ..."',
                         help='the CFs in the order the recording visits them (blanks or commas '
@@ -406,9 +583,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         metavar='S', help='shortest CF occurrence (default '
                                           f'{DEFAULT_MIN_DURATION_S})')
     parser.add_argument('--min-fit', type=float, default=None, metavar='F',
-                        help='refuse when a segment has fewer than this fraction of samples '
-                             f'that look like its CF (default {DEFAULT_MIN_FIT} with --model, '
-                             f'{DEFAULT_MIN_FIT_CONTACT} without; 0: never)')
+                        help='refuse when, to any judge, a segment has fewer than this fraction '
+                             'of samples that look like its CF (default per judge: model '
+                             f'{DEFAULT_MIN_FIT}, contact {DEFAULT_MIN_FIT_CONTACT}, planes '
+                             f'{DEFAULT_MIN_FIT_PLANES}, geometry {DEFAULT_MIN_FIT_GEOMETRY}; '
+                             '0: never)')
+    parser.add_argument('--object-sides', type=_object_sides, default=None, metavar='S|X,Y,Z',
+                        help='the sides of the box the tool holds, m (one for a cube), as train '
+                             '--preset geometry takes them: judge each segment by how many '
+                             'of its vertices lie on each stand plane')
+    parser.add_argument('--tool-to-object', type=_tool_to_object, default=None,
+                        metavar='X,Y,Z,QX,QY,QZ,QW',
+                        help="the box's centre and axes in the tool frame (with "
+                             '--object-sides; default 0,0,0,0,0,0,1)')
     parser.add_argument('--components', type=int, default=1, metavar='N',
                         help='Gaussian components per CF of the re-estimated models (default 1)')
     parser.add_argument('--reg-covar', type=float, default=1e-6, metavar='V',
@@ -444,10 +631,9 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
 
     out = out if out is not None else sys.stdout
     sequence = parse_sequence(args.sequence)
-    if args.min_fit is None:
-        args.min_fit = DEFAULT_MIN_FIT if args.model is not None else DEFAULT_MIN_FIT_CONTACT
-    if not 0.0 <= args.min_fit <= 1.0:
+    if args.min_fit is not None and not 0.0 <= args.min_fit <= 1.0:
         raise CFRecognitionError(f'--min-fit must be in [0, 1], got {args.min_fit}')
+    geometry = object_geometry(args.object_sides, args.tool_to_object)
     png = check_outputs(args)
     model = load_model(args.model) if args.model is not None else None
     from cf_recognition.cli.trainer import parse_fixture_pose
@@ -458,7 +644,8 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
                                        fixture=parse_fixture_pose(args.fixture_pose))
     labelling = propose_labels(dataset, sequence, model=model, rounds=args.rounds,
                                min_duration_s=args.min_duration_s, components=args.components,
-                               reg_covar=args.reg_covar, seed=args.seed, start_ns=start_ns)
+                               reg_covar=args.reg_covar, seed=args.seed, start_ns=start_ns,
+                               geometry=geometry)
     comparison = None
     if args.labels_topic:
         try:
@@ -488,8 +675,13 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
                   f'{labelling.rounds_run} round(s))'))
     result = {'bag': str(args.bag), 'sequence': sequence, 'source': source,
               'rounds_run': labelling.rounds_run, 'boundary_shift_s': labelling.boundary_shift_s,
-              'segments': [{'start': s, 'end': e, 'cf': cf, 'fit': float(f)}
-                           for (s, e, cf), f in zip(labelling.segments(), labelling.fit)],
+              'judges': {j.name: {'by': j.by, 'min_fit': j.min_fit if args.min_fit is None
+                                  else args.min_fit} for j in labelling.judges},
+              'segments': [{'start': s, 'end': e, 'cf': cf, 'fit': float(f),
+                            'fits': {j.name: None if np.isnan(j.fit[k]) else float(j.fit[k])
+                                     for j in labelling.judges}}
+                           for k, ((s, e, cf), f) in enumerate(zip(labelling.segments(),
+                                                                   labelling.fit))],
               'boundary_confidence': labelling.boundary_confidence.tolist(),
               'comparison': comparison, 'written': [str(p) for p in written],
               'dataset': {k: v for k, v in dataset.report.items() if k != 'per_bag'}}
@@ -501,11 +693,16 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
           + (f' (largest boundary move per round: '
              f'{", ".join(f"{s * 1000:.0f} ms" for s in labelling.boundary_shift_s)})'
              if labelling.boundary_shift_s else ''), file=out)
-    print(f'{"#":>3} {"CF":<8} {"start s":>9} {"end s":>9} {"fit":>6} {"boundary conf":>14}',
+    print('fit per segment: the fraction of its samples that look like its CF, judged by '
+          + '; '.join(f'{j.name}: {j.by}' for j in labelling.judges), file=out)
+    print(f'{"#":>3} {"CF":<8} {"start s":>9} {"end s":>9} '
+          + ' '.join(f'{j.name:>8}' for j in labelling.judges) + f' {"boundary conf":>14}',
           file=out)
-    for k, ((s, e, cf), f) in enumerate(zip(labelling.segments(), labelling.fit)):
+    for k, (s, e, cf) in enumerate(labelling.segments()):
         conf = f'{labelling.boundary_confidence[k - 1]:.3f}' if k else '-'
-        print(f'{k + 1:>3} {cf:<8} {s:>9.3f} {e:>9.3f} {f:>6.3f} {conf:>14}', file=out)
+        fits = ' '.join(f'{"-" if np.isnan(j.fit[k]) else f"{j.fit[k]:.3f}":>8}'
+                        for j in labelling.judges)
+        print(f'{k + 1:>3} {cf:<8} {s:>9.3f} {e:>9.3f} {fits} {conf:>14}', file=out)
     weak = np.flatnonzero(labelling.boundary_confidence < 0.5)
     if weak.size:
         print('low-confidence boundaries (check them in the plot): '

@@ -47,6 +47,10 @@ import numpy as np
 
 from cf_recognition.cli.label import (
     DEFAULT_MIN_DURATION_S,
+    DEFAULT_MIN_FIT,
+    DEFAULT_MIN_FIT_CONTACT,
+    DEFAULT_MIN_FIT_GEOMETRY,
+    DEFAULT_MIN_FIT_PLANES,
     PLANE_FORCE_N,
     _plane_count,
     compare_with_truth,
@@ -128,6 +132,9 @@ JUDGE_SETS = {'no model': (('contact',), ('contact', 'planes'),
                           ('contact', 'planes', 'geometry')),
               'model': (('model',), ('model', 'contact', 'planes'),
                         ('model', 'contact', 'planes', 'geometry'))}
+#: label's default --min-fit per judge
+DEFAULTS = {'model': DEFAULT_MIN_FIT, 'contact': DEFAULT_MIN_FIT_CONTACT,
+            'planes': DEFAULT_MIN_FIT_PLANES, 'geometry': DEFAULT_MIN_FIT_GEOMETRY}
 #: force lines (N) the plane judge's is chosen from
 FORCE_GRID_N = tuple(np.round(np.arange(1.0, 8.01, 0.25), 2))
 
@@ -194,26 +201,10 @@ def train_model(bags):
     return model
 
 
-def refused(fits: dict[str, float] | None, judges, thresholds: dict[str, float]) -> bool:
-    return fits is None or any(fits[j] < thresholds[j] for j in judges)
-
-
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
-    parser.add_argument('--out', type=Path, default=None)
-    parser.add_argument('--docs', action='store_true',
-                        help='write the tables into docs/results.md')
-    args = parser.parse_args(argv)
-    out = args.out or Path(tempfile.mkdtemp(prefix='cf_label_fit_'))
-    out.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
-    sequences = {task: task_sequence(task) for task in CALIBRATION_SEEDS}
-    bags = {role: [(task, seed, simulated(out, task, seed)) for task, task_seeds in seeds.items()
-                   for seed in task_seeds]
-            for role, seeds in (('calibration', CALIBRATION_SEEDS), ('test', TEST_SEEDS))}
-    line, scores = force_line([bag for _, _, bag in bags['calibration']])
+def align_all(bags, sequences, t0: float) -> dict:
+    """records[role][mode][kind]: per sequence the judges' lowest fits (None: label
+    refused the sequence itself), the model trained on the calibration runs."""
     model = train_model([bag for _, _, bag in bags['calibration']])
-    # records[role][mode][kind]: per sequence the judges' lowest fits (None: refused itself)
     records: dict = {role: {mode: collections.defaultdict(list) for mode in MODES}
                      for role in bags}
     for role, runs in bags.items():
@@ -236,10 +227,41 @@ def main(argv=None) -> int:
                       + ', '.join(f'{j} {v:.3f}' for j, v in fits.items())
                       + f' (labelling {"correct" if correct else "wrong"}, '
                         f'{time.perf_counter() - t0:.0f} s)', file=sys.stderr, flush=True)
-    (out / 'label_fits.json').write_text(json.dumps(records))
+    return records
+
+
+def refused(fits: dict[str, float] | None, judges, thresholds: dict[str, float]) -> bool:
+    return fits is None or any(fits[j] < thresholds[j] for j in judges)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
+    parser.add_argument('--out', type=Path, default=None)
+    parser.add_argument('--docs', action='store_true',
+                        help='write the tables into docs/results.md')
+    parser.add_argument('--fits', type=Path, default=None, metavar='JSON',
+                        help='tables from the fits an earlier run saved (label_fits.json), '
+                             'without aligning again')
+    args = parser.parse_args(argv)
+    out = args.out or Path(tempfile.mkdtemp(prefix='cf_label_fit_'))
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    sequences = {task: task_sequence(task) for task in CALIBRATION_SEEDS}
+    bags = {role: [(task, seed, simulated(out, task, seed)) for task, task_seeds in seeds.items()
+                   for seed in task_seeds]
+            for role, seeds in (('calibration', CALIBRATION_SEEDS), ('test', TEST_SEEDS))}
+    line, scores = force_line([bag for _, _, bag in bags['calibration']])
+    if args.fits is not None:
+        records = json.loads(args.fits.read_text())
+    else:
+        records = align_all(bags, sequences, t0)
+        (out / 'label_fits.json').write_text(json.dumps(records))
     rights = [f for mode in MODES for f in records['calibration'][mode][RIGHT]]
-    thresholds = {j: min(f[j] for f in rights if j in f) - MARGIN
-                  for j in ('model', 'contact', 'planes', 'geometry')}
+    calibrated = {j: min(f[j] for f in rights if j in f) - MARGIN for j in DEFAULTS}
+    # label's defaults are the calibrated thresholds rounded down to a hundredth: the table
+    # measures those (what label does), and says so where they are not
+    thresholds = dict(DEFAULTS)
+    stale = [j for j in DEFAULTS if abs(np.floor(100 * calibrated[j]) / 100 - DEFAULTS[j]) > 1e-9]
     header = ['set', 'alignment', 'judges', 'right accepted', 'right misaligned refused',
               'wrong refused (no renamings)', 'renamings refused', 'same-planes renamings refused',
               'all wrong refused']
@@ -269,8 +291,13 @@ def main(argv=None) -> int:
     lines = [f'plane judge force line calibrated: {line:g} N (label uses PLANE_FORCE_N = '
              f'{PLANE_FORCE_N:g} N; per-CF agreement there {scores.get(PLANE_FORCE_N, 0):.3f}, at '
              f'the best {scores[line]:.3f})',
-             'thresholds (lowest fit of a right sequence labelled correctly in the calibration '
-             f'runs - {MARGIN}): ' + ', '.join(f'{j} {v:.3f}' for j, v in thresholds.items())]
+             'thresholds calibrated (lowest fit of a right sequence labelled correctly in the '
+             f'calibration runs - {MARGIN}): '
+             + ', '.join(f'{j} {v:.3f}' for j, v in calibrated.items())
+             + '; label\'s defaults, measured below: '
+             + ', '.join(f'{j} {v:g}' for j, v in thresholds.items())
+             + (f' (NOT the calibrated ones rounded down for {", ".join(stale)}: set them in '
+                'cli/label.py)' if stale else ' (the calibrated ones rounded down)')]
     text = '\n'.join(lines)
     print(text)
     for hdr, body in ((header, rows), (detail_header, detail)):

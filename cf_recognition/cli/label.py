@@ -55,10 +55,11 @@ from cf_recognition.names import OTHER, UNKNOWN
 HELP = 'propose the segmentation of a recording with a known CF sequence (forced alignment)'
 
 DEFAULT_MIN_DURATION_S = 0.3
-DEFAULT_MIN_FIT = 0.8
-#: the default --min-fit without --model (the fit is then contact against free space), as
-#: bench/calibrate_label_fit.py calibrates it on simulated runs
-DEFAULT_MIN_FIT_CONTACT = 0.9
+#: the default --min-fit of the model's judge and of contact against free space, as
+#: bench/calibrate_label_fit.py calibrates them on simulated runs (the plane and geometry
+#: judges' are below their functions)
+DEFAULT_MIN_FIT = 0.9
+DEFAULT_MIN_FIT_CONTACT = 0.88
 DEFAULT_CONFIDENCE_WINDOW_S = 0.25
 #: grid points of the change-point bootstrap (its cost is quadratic in them)
 BOOTSTRAP_GRID_POINTS = 1000
@@ -217,7 +218,7 @@ VERTICES_ON_PLANES = {FREE_SPACE: (), 'v-f': (1,), 'e-f': (2,), 'f-f': (4,), 'ef
 PLANE_FORCE_N = 3.5
 #: the default --min-fit of the plane count and of the stated geometry, as
 #: bench/calibrate_label_fit.py calibrates them
-DEFAULT_MIN_FIT_PLANES = 0.8
+DEFAULT_MIN_FIT_PLANES = 0.78
 DEFAULT_MIN_FIT_GEOMETRY = 0.8
 
 

@@ -43,6 +43,8 @@ def test_with_a_model_the_labels_match_the_truth_and_train_reads_them(tmp_path, 
     assert result['comparison']['accuracy'] >= 0.99
     assert result['comparison']['median_boundary_error_s'] <= 0.02
     assert [s['cf'] for s in result['segments']] == NAMES.split()
+    assert set(result['judges']) == {'model', 'contact'}     # no stand pose: no planes
+    assert all(s['fits']['model'] == s['fit'] >= 0.9 for s in result['segments'])
     assert all(0.0 <= c <= 1.0 for c in result['boundary_confidence'])
     assert len(result['boundary_confidence']) == len(LONG) - 1
     assert (tmp_path / 'seg.png').stat().st_size > 10_000
@@ -262,7 +264,9 @@ def test_without_the_stand_s_pose_the_planes_are_not_judged(tmp_path, capsys, co
     status, out, err = _cli(capsys, 'label', corner_bag, '--sequence',
                             CORNER_RIGHT.replace('2f-2f', '3f-3f'), '--out', seg, '--no-plot')
     assert status == 0, err
-    assert 'judged by contact' in out and 'planes' not in out
+    assert 'judged by contact' in out and 'planes:' not in out
+    assert 'not judged: how many planes push the object' in out and '--fixture-pose' in out
+    assert 'not judged: which CF of one plane count' in out
     status, _, err = _cli(capsys, 'label', corner_bag, '--sequence', CORNER_RIGHT,
                           '--object-sides', '0.07', '--out', seg)
     assert status == 2 and 'no fixture pose' in err, err

@@ -696,6 +696,13 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
              if labelling.boundary_shift_s else ''), file=out)
     print('fit per segment: the fraction of its samples that look like its CF, judged by '
           + '; '.join(f'{j.name}: {j.by}' for j in labelling.judges), file=out)
+    names = {j.name for j in labelling.judges}
+    if 'planes' not in names:
+        print('not judged: how many planes push the object (the recording has no stand pose: '
+              'give --fixture-pose)', file=out)
+    if not names & {'model', 'geometry'}:
+        print('not judged: which CF of one plane count a segment is (v-f, e-f, f-f; ef-2f, '
+              '2f-2f): give --model or --object-sides', file=out)
     print(f'{"#":>3} {"CF":<8} {"start s":>9} {"end s":>9} '
           + ' '.join(f'{j.name:>8}' for j in labelling.judges) + f' {"boundary conf":>14}',
           file=out)

@@ -15,7 +15,9 @@ every:
 A wrong sequence that only renames contacts (free space and contact where they were, a contact
 CF given another contact's name, or two contacts swapped) is counted apart as ``renaming``;
 among them, those whose every name keeps its plane count (v-f/e-f/f-f for one another,
-ef-2f/2f-2f) as ``renaming, same planes``: the force alone cannot tell those.
+ef-2f/2f-2f) as ``renaming, same planes``: the force alone cannot tell those, so without the
+model or the geometry they are refused only in runs whose change points misalign (where every
+sequence is refused), counted apart again.
 
 Each sequence is aligned as ``label`` does: without a model from change points of the wrench,
 with one by the model's Viterbi path (the model: ``train``'s default recipe on the
@@ -74,6 +76,9 @@ RIGHT = 'right, labelled correctly'
 RIGHT_MISALIGNED = 'right, labelled wrongly (refusing is right)'
 RENAMING = 'renaming, other planes'
 RENAMING_SAME = 'renaming, same planes'
+#: the same-planes renamings of runs whose right sequence is labelled wrongly (every sequence
+#: is refused there, whatever its names)
+RENAMING_SAME_MISALIGNED = 'renaming, same planes, run labelled wrongly'
 MODES = ('no model', 'model')
 
 
@@ -221,8 +226,10 @@ def align_all(bags, sequences, t0: float) -> dict:
                 fits = lowest_fits(labelling)
                 records[role][mode][RIGHT if correct else RIGHT_MISALIGNED].append(fits)
                 for kind, seqs in kinds.items():
+                    key = RENAMING_SAME_MISALIGNED if kind == RENAMING_SAME and not correct \
+                        else kind
                     for seq in sorted(seqs):
-                        records[role][mode][kind].append(judged(recording, start_ns, seq, m))
+                        records[role][mode][key].append(judged(recording, start_ns, seq, m))
                 print(f'{role} {task} seed {seed} {mode}: right '
                       + ', '.join(f'{j} {v:.3f}' for j, v in fits.items())
                       + f' (labelling {"correct" if correct else "wrong"}, '
@@ -264,7 +271,7 @@ def main(argv=None) -> int:
     stale = [j for j in DEFAULTS if abs(np.floor(100 * calibrated[j]) / 100 - DEFAULTS[j]) > 1e-9]
     header = ['set', 'alignment', 'judges', 'right accepted', 'right misaligned refused',
               'wrong refused (no renamings)', 'renamings refused', 'same-planes renamings refused',
-              'all wrong refused']
+              'of them in runs labelled correctly', 'all wrong refused']
     rows = []
     for role in bags:
         for mode in MODES:
@@ -275,12 +282,12 @@ def main(argv=None) -> int:
                     n = sum(refused(f, judges, thresholds) == want_refused for f in values)
                     return f'{n}/{len(values)}' + (f' ({100 * n / len(values):.1f}%)'
                                                     if values else '')
-                wrong = [k for k in rec if k not in (RIGHT, RIGHT_MISALIGNED, RENAMING,
-                                                     RENAMING_SAME)]
+                renamings = [RENAMING, RENAMING_SAME, RENAMING_SAME_MISALIGNED]
+                wrong = [k for k in rec if k not in (RIGHT, RIGHT_MISALIGNED, *renamings)]
                 rows.append([role, mode, '+'.join(judges), count([RIGHT], False),
-                             count([RIGHT_MISALIGNED]), count(wrong),
-                             count([RENAMING, RENAMING_SAME]), count([RENAMING_SAME]),
-                             count(wrong + [RENAMING, RENAMING_SAME])])
+                             count([RIGHT_MISALIGNED]), count(wrong), count(renamings),
+                             count([RENAMING_SAME, RENAMING_SAME_MISALIGNED]),
+                             count([RENAMING_SAME]), count(wrong + renamings)])
     detail_header = ['set', 'alignment', 'sequences', 'count', 'refused (all judges)']
     detail = []
     for role in bags:
@@ -311,7 +318,7 @@ def main(argv=None) -> int:
     if args.docs:
         sys.path.insert(0, str(Path(__file__).resolve().parent))
         from results_page import markdown_table, write_section
-        write_section('docs/results.md', 'label-fit', 'label: refusing a sequence that does not '
+        write_section('results', 'label-fit', 'label: refusing a sequence that does not '
                       'fit', '\n\n'.join(lines) + '\n\n' + markdown_table(header, rows)
                       + '\n\nPer kind of sequence, every judge of the alignment:\n\n'
                       + markdown_table(detail_header, detail))

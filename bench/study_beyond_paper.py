@@ -513,7 +513,7 @@ def main(argv: list[str] | None = None) -> int:
     if printed_out is not None:
         name = docs.section_name(
             'study-beyond-paper', None if args.components == 3 else f'{args.components}components',
-            None if args.reg_covar is None else f'reg{args.reg_covar:g}',
+            None if args.reg_covar == parser.get_default('reg_covar') else f'reg{args.reg_covar:g}',
             None if args.train_seeds == [1] else 'train-' + '-'.join(map(str, args.train_seeds)),
             None if args.ood_task == 'ood_heavy' else args.ood_task)
         docs.write_section('results', name, 'Beyond the paper: smoothing, rejection, per-sample '

@@ -27,7 +27,8 @@ B run, none of them a training run of any pair. Methods, all on the same feature
 * ``default + hmm``: the default model with the sticky-HMM filter (``--smoothing hmm``);
 * ``--preset geometry``: the contact-geometry features (``core.contact_geometry``, the
   simulator's cube as train's defaults state it) under the default's selection and run-offset
-  widening.
+  widening; ``--preset geometry --pose-offset-std``: the same with each plane's distances
+  widened by the run-to-run pose offset of hand-guided runs (``GUIDED_POSE_OFFSET_STD_M``).
 
 It prints median / worst CSR per method, demos and test task; the 3-demo minus 1-demo CSR of
 the same test run; the ``cv_csr`` and the expected CSR on a repeat (``next_run_csr``) that
@@ -131,6 +132,7 @@ def main() -> int:
     from cf_recognition.core.baselines import SGB
     from cf_recognition.io.dataset import load_dataset
     from cf_recognition.training import DEFAULT, GEOMETRY, PAPER, CrossValidation, Fixed, train
+    from cf_recognition.training.recipe import GUIDED_POSE_OFFSET_STD_M, RunOffset
     from cf_recognition.training.train import fitted_extractor
 
     n = args.pairs
@@ -160,11 +162,14 @@ def main() -> int:
         '--components 1': DEFAULT.replace(selection=Fixed(1)),
         'single-Gaussian Bayes': PAPER.replace(selection=Fixed(1)),
         '--preset geometry': GEOMETRY,
+        '--preset geometry --pose-offset-std': GEOMETRY.with_step(
+            RunOffset(distance_std=GUIDED_POSE_OFFSET_STD_M)),
     }
     order = ['default', '--contact-pose-spread 0', '--load-ramp 0', '--wrench-bias-std 0',
              '--cv-folds recordings', 'default, loglik',
              'default + tied, spherical', '--preset paper', '--components 1',
-             'single-Gaussian Bayes', 'SGB', 'default + hmm', '--preset geometry']
+             'single-Gaussian Bayes', 'SGB', 'default + hmm', '--preset geometry',
+             '--preset geometry --pose-offset-std']
     if args.methods is not None:
         unknown = set(args.methods) - set(order)
         if unknown:

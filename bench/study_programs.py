@@ -23,7 +23,10 @@ for the final figures only.
 Seeds (none used elsewhere in the repository): training runs A 3001 (1 demo), 3001-3003 (3
 demos). Development set: programs of program seeds 1.. with run seed 4000 + program seed,
 repeats A 3011-3018, task B 3021-3028. Held-out set: program seeds 501.. with run seed 4500 +
-program seed, repeats A 3111-3118, task B 3121-3128. Bags are cached in ``--cache``
+program seed, repeats A 3111-3118, task B 3121-3128. Second held-out set (the first was spent
+on the decision to make the geometry recipe train's default with a stated object): program
+seeds 531.. with run seed 4000 + program seed, repeats A 3131-3138, task B 3141-3148. Bags are
+cached in ``--cache``
 (default /tmp/cf_programs_bags), never the
 repository.
 """
@@ -48,7 +51,8 @@ CLI = str(Path(sys.executable).parent / 'cf-recognition')
 TRAIN = (3001, 3002, 3003)
 #: per set: first program seed, run seed base of the programs, repeats of A's own program, task B
 SETS = {'dev': (1, 4000, tuple(range(3011, 3019)), tuple(range(3021, 3029))),
-        'held-out': (501, 4500, tuple(range(3111, 3119)), tuple(range(3121, 3129)))}
+        'held-out': (501, 4500, tuple(range(3111, 3119)), tuple(range(3121, 3129))),
+        'held-out-2': (531, 4000, tuple(range(3131, 3139)), tuple(range(3141, 3149)))}
 #: the force scales of the copies (geometry + force copies)
 FORCE_SCALE = (0.5, 1.5)
 METHODS = ('default', 'paper', 'SGB', 'geometry', 'geometry + force copies')

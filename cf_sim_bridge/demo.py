@@ -204,6 +204,15 @@ def _run_subcommand(module_name: str, argv: list[str]) -> int:
     return int(module.run(parser.parse_args(argv)) or 0)
 
 
+def object_options() -> list[str]:
+    """train's options stating the part the simulated arm holds (the scene's cube, the tool
+    frame at its centre): the simulator knows its part, so the demo trains the geometry
+    recipe, as a lab that states its part's CAD would."""
+    from cf_sim_bridge.scene import SceneConfig
+    side = SceneConfig().cube_side_m
+    return ['--object-sides', f'{side:g}', '--tool-to-object', '0,0,0,0,0,0,1']
+
+
 def _step(text: str) -> None:
     print(f'\n== {text}', flush=True)
 
@@ -356,7 +365,7 @@ def run(args: argparse.Namespace) -> int:
     model.unlink(missing_ok=True)
     status = _run_subcommand('cf_recognition.cli.trainer',
                              [*map(str, train_bags), '--out', str(model),
-                              '--components', str(args.components)])
+                              '--components', str(args.components), *object_options()])
     if status:
         return status
 

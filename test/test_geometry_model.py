@@ -68,7 +68,44 @@ def test_an_object_the_poses_cannot_fit_is_a_clear_error_of_train(short_bag, tmp
     assert not (tmp_path / 'm.npz').exists()
 
 
-def test_object_options_need_the_geometry_preset(short_bag, tmp_path, capsys):
-    status, _, err = run(['train', short_bag, '--out', tmp_path / 'm.npz', '--object-sides',
-                          '0.07'], capsys)
-    assert status != 0 and '--preset geometry' in err
+def test_a_stated_object_makes_the_geometry_recipe_the_default(short_bag, tmp_path, capsys):
+    (tmp_path / 'cube.yaml').write_text('sides_m: 0.07\ntool_to_object: [0, 0, 0, 0, 0, 0, 1]\n')
+    status, out, _ = run(['train', short_bag, '--out', tmp_path / 'm.npz', '--object',
+                          tmp_path / 'cube.yaml', '--json'], capsys)
+    report = json.loads(out.strip().splitlines()[-1])
+    assert status == 0 and report['recipe'] == 'geometry' and report['preset'] is None
+    assert report['pose_offset_std'] == 0 and report['next_program_csr'] is not None
+    assert not any('no object geometry' in w for w in report['warnings'])
+
+
+def test_without_an_object_train_keeps_the_default_and_warns_once(short_bag, tmp_path, capsys):
+    status, out, _ = run(['train', short_bag, '--out', tmp_path / 'm.npz'], capsys)
+    assert status == 0
+    warned = [line for line in out.splitlines() if 'no object geometry stated' in line]
+    assert len(warned) == 1 and warned[0].startswith('warning:') and '--object' in warned[0]
+    assert load_model(tmp_path / 'm.npz').metadata['recipe']['name'] == 'default'
+    # chosen explicitly: the same model, without the warning
+    status, out, _ = run(['train', short_bag, '--out', tmp_path / 'd.npz', '--preset',
+                          'default'], capsys)
+    assert status == 0 and 'no object geometry stated' not in out
+    assert load_model(tmp_path / 'd.npz').metadata['recipe']['name'] == 'default'
+
+
+@pytest.mark.parametrize('text, message', [
+    ('side: 0.07\n', 'expected a mapping with sides_m'),
+    ('sides_m: [0.07, -1, 0.07]\n', 'positive lengths'),
+    ('sides_m: 0.07\ntool_to_object: [0, 0, 0]\n', '7 numbers'),
+])
+def test_a_bad_object_file_is_a_one_line_error(short_bag, tmp_path, capsys, text, message):
+    (tmp_path / 'bad.yaml').write_text(text)
+    status, _, err = run(['train', short_bag, '--out', tmp_path / 'm.npz', '--object',
+                          tmp_path / 'bad.yaml'], capsys)
+    assert status != 0 and message in err and 'Traceback' not in err
+    assert not (tmp_path / 'm.npz').exists()
+
+
+def test_an_object_with_a_preset_that_cannot_use_it_is_refused(short_bag, tmp_path, capsys):
+    for preset in ('default', 'paper'):
+        status, _, err = run(['train', short_bag, '--out', tmp_path / 'm.npz', '--preset',
+                              preset, '--object-sides', '0.07'], capsys)
+        assert status != 0 and f'--preset {preset} does not use it' in err

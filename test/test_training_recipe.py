@@ -17,6 +17,7 @@ from cf_recognition.errors import CFRecognitionError, TrainingError
 from cf_recognition.training import (
     BIC,
     DEFAULT,
+    GEOMETRY,
     PAPER,
     ContactPoses,
     CrossValidation,
@@ -89,6 +90,16 @@ def test_flags_become_the_recipe():
     assert trainer.recipe_from_args(_args('--structure', 'per_signal')).selection == BIC()
     with pytest.raises(CFRecognitionError, match='cannot be combined with --load-ramp'):
         trainer.recipe_from_args(_args('--preset', 'paper', '--load-ramp', '0.2'))
+
+
+def test_a_stated_object_chooses_the_geometry_recipe_and_its_offsets():
+    assert trainer.recipe_from_args(_args('--object-sides', '0.07')) == GEOMETRY
+    recipe = trainer.recipe_from_args(_args('--object-sides', '0.07', '--pose-offset-std',
+                                            '1e-4', '--wrench-bias-std', '0'))
+    assert recipe.step('run_offset') == RunOffset((0.0,) * 6, distance_std=1e-4)
+    assert trainer.recipe_from_args(_args('--preset', 'default')) == DEFAULT
+    with pytest.raises(CFRecognitionError, match='--pose-offset-std widens'):
+        trainer.recipe_from_args(_args('--pose-offset-std', '1e-4'))
 
 
 def _readme_example() -> str:

@@ -43,6 +43,26 @@ def test_added_variance_is_the_convolution_with_a_gaussian(kind):
             mix.with_added_variance(bad)
 
 
+@pytest.mark.parametrize('kind', ['full', 'tied', 'diag', 'spherical'])
+def test_added_covariance_per_component_is_the_convolution_with_a_gaussian(kind):
+    X = np.random.default_rng(SEED).normal(size=(400, 3)) * [1.0, 2.0, 0.5]
+    mix = GaussianMixture(2, covariance_type=kind, random_state=0).fit(X)
+    u = np.array([[0.5, 0.5, 0.0], [0.0, 0.0, 0.0]])       # a shared shift, first component
+    add = u[:, :, None] * u[:, None, :]
+    wide = mix.with_added_covariance(add)
+    assert wide.covariance_type == 'full'
+    full = {'full': lambda c: c, 'tied': lambda c: np.stack([c, c]),
+            'diag': lambda c: np.stack([np.diag(v) for v in c]),
+            'spherical': lambda c: np.stack([np.eye(3) * v for v in c])}
+    x = X[:5]
+    density = sum(w * multivariate_normal(m, c + a).pdf(x) for w, m, c, a in
+                  zip(mix.weights_, mix.means_, full[kind](mix.covariances_), add))
+    np.testing.assert_allclose(wide.score_samples(x), np.log(density), rtol=1e-10)
+    assert mix.with_added_covariance(np.zeros((2, 3, 3))) is mix
+    with pytest.raises(TrainingError, match='symmetric'):
+        mix.with_added_covariance(np.ones((2, 3, 3)) * np.arange(3))
+
+
 def _offset(n_components, std=None, covariance_type: str = 'full', **changes):
     """The paper's recipe with ``n_components`` ('auto': cross-validated) and a RunOffset of
     ``std`` (6,) (None: none)."""
@@ -122,7 +142,7 @@ def test_train_widens_by_default_and_says_so(tmp_path, capsys, bag):
     assert json.loads(out)['wrench_bias_std'] == list(DEFAULT_WRENCH_BIAS_STD)
     assert 'wrench widened for the run-to-run offset: std F 0.87 0.87 0.87 N' in err
     assert load_model(tmp_path / 'd.npz').metadata['recipe']['widen'][0] == {
-        'step': 'run_offset', 'wrench_std': list(DEFAULT_WRENCH_BIAS_STD)}
+        'step': 'run_offset', 'wrench_std': list(DEFAULT_WRENCH_BIAS_STD), 'distance_std': 0.0}
     status, out, err = _train(capsys, bag, tmp_path / 't.npz', '--wrench-bias-std', '1.5,0.2')
     assert status == 0 and json.loads(out)['wrench_bias_std'] == [1.5] * 3 + [0.2] * 3
     status, out, err = _train(capsys, bag, tmp_path / 'z.npz', '--wrench-bias-std', '0')
@@ -222,3 +242,23 @@ def test_train_prints_the_next_run_estimate(tmp_path, capsys, bag):
         in err
     assert load_model(tmp_path / 'd.npz').classifier.cv_report_['next_run']['csr'] == \
         result['next_run_csr']
+
+
+def test_the_pose_offset_widens_the_distances_a_component_holds_as_one_shift_per_plane():
+    from cf_recognition.core.contact_geometry import ContactGeometryFeatures
+    from cf_recognition.training.fit import FitContext
+    blocks = ContactGeometryFeatures().blocks
+    rng = np.random.default_rng(SEED)
+    X = rng.normal(0.0, 1e-5, (300, 12))
+    X[:, 6:12] += 0.001                       # wall_x and wall_y: clipped to "far"
+    X[:, :3] += rng.normal(0.0, 1.0, (300, 3))
+    mean, scale = X.mean(axis=0), X.std(axis=0)
+    mix = GaussianMixture(1, random_state=0).fit((X - mean) / scale)
+    context = FitContext(scale, blocks, 0, np.zeros(12), mean, 0.001)
+    s = 1e-4
+    wide = RunOffset((0.0,) * 6, distance_std=s).widen(mix, 2, 1, context)
+    added = (wide.covariances_ - mix.covariances_)[0] * np.outer(scale, scale)
+    floor = list(blocks['distance:floor'])
+    expected = np.zeros((12, 12))
+    expected[np.ix_(floor, floor)] = 2 * s ** 2 / 2
+    np.testing.assert_allclose(added, expected, atol=1e-18)

@@ -15,6 +15,7 @@ other run. The calibration bags are read with the same settings as the training 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -42,6 +43,7 @@ from cf_recognition.training.recipe import (
     DEFAULT_WRENCH_BIAS_STD,
     FOLD_SCHEMES,
     GEOMETRY,
+    GUIDED_POSE_OFFSET_STD_M,
     PAPER,
     ContactPoses,
     CrossValidation,
@@ -191,15 +193,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('bags', nargs='+', metavar='BAG', help='rosbag2 recordings (mcap/sqlite3)')
     parser.add_argument('--out', required=True, type=Path, metavar='MODEL',
                         help='model file to write (.npz)')
-    parser.add_argument('--preset', choices=('paper', 'geometry'), default=None,
-                        help="'paper': exactly the paper's model (3 full-covariance components "
-                             'per CF, fixed, reg-covar 1e-6, no bias widening), no selection; '
-                             'cannot be combined with --components, --selection, --cv-score, '
-                             "--covariance, --reg-covar or --wrench-bias-std. 'geometry': the "
-                             "contact-geometry features (the object against the stand's "
-                             'planes, the force along their normals: what the CF fixes and '
-                             'another program of the same CFs does not change); needs the '
-                             "stand's pose and the object (--object-sides, --tool-to-object)")
+    parser.add_argument('--preset', choices=('default', 'paper', 'geometry'), default=None,
+                        help="the recipe (default: 'geometry' when the object is stated with "
+                             "--object, --object-sides or --tool-to-object, else 'default'). "
+                             "'default': the paper's wrench and pose features, selected per CF "
+                             "and widened. 'paper': exactly the paper's model (3 full-covariance "
+                             'components per CF, fixed, reg-covar 1e-6, no bias widening), no '
+                             'selection; cannot be combined with --components, --selection, '
+                             '--cv-score, --covariance, --reg-covar or --wrench-bias-std. '
+                             "'geometry': the contact-geometry features (the object against the "
+                             "stand's planes, the force along their normals: what the CF fixes "
+                             'and another program of the same CFs does not change); needs the '
+                             "stand's pose; the object defaults to the simulator's cube")
     parser.add_argument('--components', type=_components, default=None, metavar='N|auto',
                         help="Gaussian components per mixture, or 'auto' (default): per CF, "
                              'components (1-8), covariance type and regularisation chosen by '
@@ -266,13 +271,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'topic of --labels; needed when --labels gives segmentation files)')
     parser.add_argument('--seed', type=nonnegative_int, default=0,
                         help='random seed of EM (default 0)')
+    parser.add_argument('--object', type=Path, default=None, metavar='FILE',
+                        help='the part the tool holds, a YAML file: sides_m (one length for a '
+                             'cube, or three), tool_to_object [x, y, z, qx, qy, qz, qw] (optional, '
+                             'default the tool frame at its centre); selects --preset geometry')
     parser.add_argument('--object-sides', type=_object_sides, default=None, metavar='S|X,Y,Z',
-                        help='--preset geometry: the sides of the box the tool holds, m (one '
-                             "for a cube; default 0.07, the simulator's cube)")
+                        help='the sides of the box the tool holds, m (one for a cube); selects '
+                             "--preset geometry (default there 0.07, the simulator's cube)")
     parser.add_argument('--tool-to-object', type=_tool_to_object, default=None,
                         metavar='X,Y,Z,QX,QY,QZ,QW',
-                        help="--preset geometry: the box's centre and axes in the tool frame "
-                             '(default 0,0,0,0,0,0,1: the tool frame at its centre)')
+                        help="the box's centre and axes in the tool frame; selects --preset "
+                             'geometry (default there 0,0,0,0,0,0,1: the tool frame at its '
+                             'centre)')
+    parser.add_argument('--pose-offset-std', type=nonnegative_float, default=None, metavar='M',
+                        help='the geometry recipe: standard deviation of the pose error at the '
+                             "object's vertices that differs from one run to the next (m; "
+                             'default 0: the distances are jittered by the pose resolution '
+                             'only); each plane\'s distances are widened by it as one shift. '
+                             f'For hand-guided demonstrations {GUIDED_POSE_OFFSET_STD_M:g}, the '
+                             "simulated robot's spread between hand-guided runs "
+                             '(bench/pose_offset.py)')
     parser.add_argument('--pose-frame', choices=('auto', 'base', 'fixture'), default='auto',
                         help='pose features relative to the stand (fixture) or in the robot\'s '
                              'base frame (the paper); auto: fixture when the bags carry the '
@@ -303,6 +321,13 @@ def resolve_labels(values: Sequence[str] | None, n_bags: int) -> dict:
     return {'segmentation': files}
 
 
+#: train's report without a stated object (the default recipe, not chosen with --preset)
+NO_GEOMETRY_WARNING = (
+    'no object geometry stated: this model reads the wrench and the pose where the '
+    'demonstrations held each contact and may not recognise another program of the same CFs '
+    '(other tilts, places, forces); state the part with --object FILE (sides_m, '
+    'tool_to_object) or --object-sides for the geometry recipe, or --preset default to keep '
+    'this one')
 #: options that choose or shape the model, refused with --preset paper
 SELECTION_OPTIONS = {'components': '--components', 'selection': '--selection',
                      'cv_score': '--cv-score', 'cv_folds': '--cv-folds',
@@ -361,31 +386,75 @@ def _tool_to_object(text: str) -> tuple[float, ...]:
     return values
 
 
-def recipe_from_args(args: argparse.Namespace) -> Recipe:
-    """The recipe the command line asks for: :data:`DEFAULT` (or :data:`PAPER` with --preset
-    paper) with each given option in place of the recipe's own.
+def read_object_file(path: Path) -> dict:
+    """``--object FILE`` -> Features keywords (object_sides_m, tool_to_object); DatasetError
+    names what is wrong."""
+    from cf_recognition.io import safe_yaml
+    data = safe_yaml.load(path, '--object file', DatasetError)
+    if not isinstance(data, dict) or 'sides_m' not in data or \
+            not set(data) <= {'sides_m', 'tool_to_object'}:
+        raise DatasetError(f'--object {path}: expected a mapping with sides_m (one length or '
+                           'three, m) and optionally tool_to_object [x, y, z, qx, qy, qz, qw]')
+    sides, pose = data['sides_m'], data.get('tool_to_object', [0, 0, 0, 0, 0, 0, 1])
+    try:
+        out = {'object_sides_m': _object_sides(
+            ','.join(str(v) for v in (sides if isinstance(sides, list) else [sides])))}
+        if not isinstance(pose, list):
+            raise argparse.ArgumentTypeError(f'expected a list of 7 numbers, got {pose!r}')
+        out['tool_to_object'] = _tool_to_object(','.join(str(v) for v in pose))
+    except argparse.ArgumentTypeError as err:
+        raise DatasetError(f'--object {path}: {err}') from err
+    return out
 
-    Raises CFRecognitionError when --preset paper is combined with a selection option.
-    """
+
+def stated_geometry(args: argparse.Namespace) -> dict:
+    """The object the command line states (--object, then --object-sides and
+    --tool-to-object in its place), as Features keywords; {} when none is stated."""
+    geometry = read_object_file(args.object) if getattr(args, 'object', None) else {}
+    for key, name in (('object_sides_m', 'object_sides'), ('tool_to_object', 'tool_to_object')):
+        if getattr(args, name, None) is not None:
+            geometry[key] = getattr(args, name)
+    return geometry
+
+
+def chosen_preset(args: argparse.Namespace) -> str:
+    """--preset, or what it defaults to: 'geometry' when the object is stated, else
+    'default'."""
     preset = getattr(args, 'preset', None)
-    geometry = {k: v for k, v in (('object_sides_m', getattr(args, 'object_sides', None)),
-                                  ('tool_to_object', getattr(args, 'tool_to_object', None)))
-                if v is not None}
+    if preset is not None:
+        return preset
+    return 'geometry' if stated_geometry(args) else 'default'
+
+
+def recipe_from_args(args: argparse.Namespace) -> Recipe:
+    """The recipe the command line asks for: :data:`GEOMETRY` when the object is stated (or
+    --preset geometry), else :data:`DEFAULT` (or :data:`PAPER` with --preset paper), with each
+    given option in place of the recipe's own.
+
+    Raises CFRecognitionError when --preset paper is combined with a selection option, or an
+    object is stated with a preset that has no use for it.
+    """
+    preset = chosen_preset(args)
+    geometry = stated_geometry(args)
     if geometry and preset != 'geometry':
-        raise CFRecognitionError('--object-sides/--tool-to-object describe the object of '
-                                 '--preset geometry: add it, or drop them')
+        raise CFRecognitionError(f'--object/--object-sides/--tool-to-object describe the object '
+                                 f'of the geometry recipe; --preset {preset} does not use it: '
+                                 'drop them, or drop --preset')
+    if getattr(args, 'pose_offset_std', None) is not None and preset != 'geometry':
+        raise CFRecognitionError('--pose-offset-std widens the geometry recipe\'s distances: '
+                                 'state the object (--object) or drop it')
     if preset == 'geometry':
         given = [flag for name, flag in (('load_ramp', '--load-ramp'),
                                          ('contact_pose_spread', '--contact-pose-spread'))
                  if getattr(args, name, None)]
         if given:
             raise CFRecognitionError(f'{", ".join(given)} shape the paper\'s wrench and pose '
-                                     'features; --preset geometry has no pose: drop them')
+                                     'features; the geometry recipe has no pose: drop them')
     features = (Features(kind='contact_geometry', **geometry) if preset == 'geometry' else
                 Features(pose_frame=args.pose_frame))
     common = {'structure': args.structure, 'priors': args.priors, 'seed': args.seed,
               'rejection_quantile': args.rejection_quantile, 'features': features}
-    if getattr(args, 'preset', None) == 'paper':
+    if preset == 'paper':
         given = [flag for name, flag in SELECTION_OPTIONS.items()
                  if getattr(args, name, None) is not None]
         if given:
@@ -397,13 +466,22 @@ def recipe_from_args(args: argparse.Namespace) -> Recipe:
     recipe = base.replace(selection=_selection_from_args(args), **common)
     if args.reg_covar is not None:
         recipe = recipe.replace(reg_covar=args.reg_covar)
-    for value, name, make in ((getattr(args, 'wrench_bias_std', None), 'run_offset', RunOffset),
-                              (getattr(args, 'load_ramp', None), 'load_ramp', LoadRamp),
+    for value, name, make in ((getattr(args, 'load_ramp', None), 'load_ramp', LoadRamp),
                               (getattr(args, 'contact_pose_spread', None), 'contact_poses',
                                ContactPoses)):
         if value is None:
             continue
         recipe = recipe.with_step(make(value)) if value else recipe.without(name)
+    # the run offset: the wrench's (--wrench-bias-std) and the distances' (--pose-offset-std)
+    offset = recipe.step('run_offset') or RunOffset((0.0,) * 6)
+    bias, pose_offset = getattr(args, 'wrench_bias_std', None), getattr(args,
+                                                                         'pose_offset_std', None)
+    if bias is not None:
+        offset = dataclasses.replace(offset, wrench_std=bias or (0.0,) * 6)
+    if pose_offset is not None:
+        offset = dataclasses.replace(offset, distance_std=pose_offset)
+    recipe = (recipe.with_step(offset) if any(offset.wrench_std) or offset.distance_std else
+              recipe.without('run_offset'))
     return recipe
 
 
@@ -590,6 +668,8 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
         model, timing = train(dataset, recipe, metadata)
     warning_texts = [str(w.message) for w in caught]
     warning_texts += getattr(model.classifier, 'support_warnings_', [])
+    if getattr(args, 'preset', None) is None and recipe.name == 'default':
+        warning_texts.append(NO_GEOMETRY_WARNING)
     for text in warning_texts:
         print(f'warning: {text}', file=sys.stderr)
     if calibration is not None:
@@ -620,6 +700,9 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
     offset, ramp, poses = (recipe.step(name) for name in ('run_offset', 'load_ramp',
                                                           'contact_poses'))
     bias = None if offset is None or not any(offset.wrench_std) else offset.wrench_std
+    if offset is not None and offset.distance_std:
+        print(f'distances widened for the run-to-run pose offset: std '
+              f'{1000 * offset.distance_std:g} mm (--pose-offset-std; 0: none)', file=out)
     if bias is not None:
         print('wrench widened for the run-to-run offset: std F ' +
               ' '.join(f'{v:g}' for v in bias[:3]) + ' N, T ' +
@@ -652,10 +735,11 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
               f'(the training samples with every contact visit pressed x{lo:g}-{hi:g} and a '
               'fresh run offset; the tilts and places of another program the features do not '
               'see)', file=out)
-    else:
+    elif NO_GEOMETRY_WARNING not in warning_texts:
         print('another program of the same CFs (other tilts, places, forces) is not '
               "estimated: the paper's features see where the demonstration held each contact "
-              '(--preset geometry reads the contact itself)', file=out)
+              '(--object FILE states the part for the geometry recipe, which reads the contact '
+              'itself)', file=out)
     frame = model.extractor.pose_frame
     if frame == 'fixture':
         where = model.extractor.training_fixture
@@ -674,7 +758,8 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
                      for r in clf.fit_report_})
         result = {
             'model': str(model_path), 'model_id': model.model_id,
-            'preset': None if recipe.name == 'default' else recipe.name, 'recipe': recipe.name,
+            'preset': getattr(args, 'preset', None), 'recipe': recipe.name,
+            'pose_offset_std': None if offset is None else offset.distance_std,
             'n_samples': len(dataset),
             'wrench_bias_std': None if bias is None else list(bias),
             'load_ramp': 0.0 if ramp is None else ramp.share,

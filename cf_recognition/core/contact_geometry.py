@@ -150,10 +150,13 @@ class ContactGeometryFeatures:
     @property
     def blocks(self) -> dict[str, tuple[int, ...]]:
         """Block name -> columns: 'force' and 'wrench' the normal forces, 'pose' none (the
-        distances are no pose: nothing of a contact's place along its manifold is in them)."""
+        distances are no pose: nothing of a contact's place along its manifold is in them),
+        'distance' every distance and 'distance:<plane>' the three of one plane."""
         k = len(self.planes)
         return {'force': tuple(range(k)), 'wrench': tuple(range(k)), 'pose': (),
-                'distance': tuple(range(k, 4 * k))}
+                'distance': tuple(range(k, 4 * k)),
+                **{f'distance:{name}': (k + 3 * i, k + 3 * i + 1, k + 3 * i + 2)
+                   for i, (name, _) in enumerate(self.planes)}}
 
     @property
     def n_features(self) -> int:

@@ -41,13 +41,17 @@ class FitContext:
     """What the steps need to know of the training data, in standardised units.
 
     scale : (d,) the standardisation's scale; blocks : the extractor's block name -> columns;
-    free_index : the column of free space; free_mean : (d,) free space's mean sample.
+    free_index : the column of free space; free_mean : (d,) free space's mean sample;
+    mean : (d,) the standardisation's mean (raw units: raw = Z scale + mean); distance_cap :
+    the contact geometry's clip of its distances (m), None for other features.
     """
 
     scale: np.ndarray
     blocks: dict
     free_index: int
     free_mean: np.ndarray
+    mean: np.ndarray | None = None
+    distance_cap: float | None = None
 
     def columns(self, block: str) -> list[int]:
         """The columns of feature block ``block``; TrainingError when the extractor has none."""
@@ -214,7 +218,9 @@ def fit_mixtures(X, labels, groups, recipe: Recipe, blocks: dict, names,
     Z = (X - mean) / scale
     force = [c for c in blocks['force'] if c < X.shape[1]]
     free = weakest_force(np.linalg.norm(X[:, force], axis=1), masks)
-    fitter = Fitter(recipe, FitContext(scale, blocks, free, Z[masks[free]].mean(axis=0)))
+    cap = recipe.features.cap_m if 'distance' in blocks else None
+    fitter = Fitter(recipe, FitContext(scale, blocks, free, Z[masks[free]].mean(axis=0), mean,
+                                       cap))
     counts = np.array([m.sum() for m in masks], dtype=np.float64)
     log_priors = (np.full(len(cf_labels), -np.log(len(cf_labels)))
                   if recipe.priors == 'uniform' else np.log(counts / counts.sum()))

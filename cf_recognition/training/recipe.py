@@ -34,7 +34,8 @@ from cf_recognition.errors import TrainingError
 
 __all__ = ['Recipe', 'EM', 'Features', 'LoadRamp', 'RunOffset', 'ContactPoses', 'CrossValidation',
            'BIC', 'Fixed', 'DEFAULT', 'GEOMETRY', 'PAPER', 'RECIPES', 'DEFAULT_WRENCH_BIAS_STD',
-           'DEFAULT_LOAD_RAMP', 'DEFAULT_CONTACT_POSE_SPREAD', 'DEFAULT_REJECTION_QUANTILE',
+           'DEFAULT_LOAD_RAMP', 'DEFAULT_CONTACT_POSE_SPREAD', 'GUIDED_POSE_OFFSET_STD_M',
+           'DEFAULT_REJECTION_QUANTILE',
            'COVARIANCE_TYPES', 'FOLD_SCHEMES', 'CRITERIA', 'STRUCTURES', 'PRIORS', 'step']
 
 COVARIANCE_TYPES = ('full', 'tied', 'diag', 'spherical')
@@ -65,6 +66,16 @@ DEFAULT_LOAD_RAMP = 0.1
 #: docs/architecture.md, "Contact poses", has the model and the development runs that chose it).
 DEFAULT_CONTACT_POSE_SPREAD = 1.0
 
+#: Standard deviation (m) of the pose error at the object's vertices that differs from one
+#: hand-guided run to the next (:class:`RunOffset` ``distance_std``, ``train
+#: --pose-offset-std``). The value is the simulated robot's, as bench/pose_offset.py measures
+#: it (the spread across runs of the measured distance of a touching vertex from its plane, per
+#: CF and plane) on hand-guided development runs (docs/training.md, "The run-to-run pose
+#: offset"): a property of the arm's kinematic calibration in the postures a hand takes, chosen
+#: by no classifier score. Between programmed runs the same measurement gives less than the
+#: pose's resolution (:data:`DEFAULT_RESOLUTION_M`, which the distances are jittered by), so
+#: the geometry recipe widens the distances by nothing more unless told.
+GUIDED_POSE_OFFSET_STD_M = 1.36e-4
 #: step name -> class, for Recipe.from_dict
 STEPS: dict[str, type] = {}
 
@@ -196,11 +207,19 @@ class RunOffset:
     mixture fitted on K recordings gets ``diag(2 s**2 / K)`` added to every component's
     wrench block (the next run's offset differs from the mean of the K seen by s**2 (1 + 1/K),
     of which the fit holds (K - 1) / K s**2).
+    distance_std : the same for the contact geometry's distances (m): the pose error at the
+    object's vertices is constant within a posture and differs between the postures in which
+    two runs hold a contact (docs/training.md, "The run-to-run pose offset"). Added, per
+    component, to each distance that component holds within the clip (a distance clipped to
+    "far" reads the clip whatever the offset), as one shift shared by a plane's distances
+    (the pose moves every vertex near a plane alike); only the contact-geometry features have
+    distances (0: nothing).
     """
 
     name: ClassVar[str] = 'run_offset'
     kind: ClassVar[str] = 'widen'
     wrench_std: tuple[float, ...] = DEFAULT_WRENCH_BIAS_STD
+    distance_std: float = 0.0
 
     def __post_init__(self) -> None:
         values = tuple(self.wrench_std)
@@ -210,17 +229,37 @@ class RunOffset:
         for v in values:
             _number(v, 'run_offset wrench_std', 0.0)
         object.__setattr__(self, 'wrench_std', tuple(float(v) for v in values))
+        object.__setattr__(self, 'distance_std',
+                           _number(self.distance_std, 'run_offset distance_std', 0.0))
 
     def widen(self, mix, n_recordings: int, cf_index: int, context, feature=None):
-        """``mix`` with ``diag(2 s**2 / K)`` added on the wrench (standardised units);
-        ``feature``: the one signal of a 1-D mixture."""
-        if not any(self.wrench_std):
+        """``mix`` with ``diag(2 s**2 / K)`` added on the wrench and the distances
+        (standardised units); ``feature``: the one signal of a 1-D mixture."""
+        if not any(self.wrench_std) and not self.distance_std:
             return mix
         std = np.zeros(context.scale.shape[0])
         wrench = context.columns('wrench')   # the forces only, for the contact geometry
         std[wrench] = self.wrench_std[:len(wrench)]
         add = (std / context.scale) ** 2 * (2.0 / n_recordings)
-        return mix.with_added_variance(add if feature is None else add[[feature]])
+        if feature is not None:
+            return mix.with_added_variance(add[[feature]])   # the distances need the joint
+        mix = mix.with_added_variance(add)
+        if not self.distance_std:
+            return mix
+        # a pose offset moves every vertex near a plane alike: per plane and component, a
+        # shift shared by the distances the component holds within the clip
+        k, d = mix.means_.shape
+        extra = np.zeros((k, d, d))
+        raw = mix.means_ * context.scale + context.mean
+        for name, columns in context.blocks.items():
+            if not name.startswith('distance:'):
+                continue
+            cols = list(columns)
+            held = np.abs(raw[:, cols]) < context.distance_cap - self.distance_std  # (k, 3)
+            u = np.zeros((k, d))
+            u[:, cols] = held * (self.distance_std / context.scale[cols])
+            extra += (2.0 / n_recordings) * u[:, :, None] * u[:, None, :]
+        return mix.with_added_covariance(extra)
 
 
 @step
@@ -463,9 +502,10 @@ DEFAULT = Recipe('default', augment=(LoadRamp(),), widen=(RunOffset(), ContactPo
 #: the paper's model: three full-covariance components per CF, fixed, nothing added or widened
 PAPER = Recipe('paper', selection=Fixed(3, 'full'))
 #: the contact-geometry features (docs/architecture.md, "Contact geometry") under the
-#: default's selection and run-offset widening (on the forces): a contact read by what the CF
-#: fixes, not by where the demonstration held it; no pose to widen, and the loads of another
-#: program the features' forces do not need copies for on the studied programs
+#: default's selection and run-offset widening (on the forces): a contact
+#: read by what the CF fixes, not by where the demonstration held it; no pose to widen, and
+#: the loads of another program the features' forces do not need copies for on the studied
+#: programs. ``cf-recognition train`` fits it when the object is stated.
 GEOMETRY = Recipe('geometry', features=Features(kind='contact_geometry'),
                   widen=(RunOffset(),), selection=CrossValidation())
 #: the named recipes (``train --preset``)

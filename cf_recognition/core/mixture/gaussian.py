@@ -467,6 +467,26 @@ class GaussianMixture(BaseMixture):
             kind, cov = 'diag', cov[:, None] + add
         return self._with_covariances(cov, kind)
 
+    def with_added_covariance(self, covariance) -> GaussianMixture:
+        """The mixture of ``x + b`` with ``b ~ N(0, covariance[j])`` added to component j
+        (a Gaussian convolved with a Gaussian per component), means and weights unchanged.
+        ``covariance`` (k, d, d) symmetric positive semi-definite; the result is 'full'
+        (the mixture itself when nothing is added)."""
+        self._check_is_fitted()
+        k, d = self.means_.shape
+        add = np.asarray(covariance, dtype=np.float64)
+        if add.shape != (k, d, d) or not np.all(np.isfinite(add)) or \
+                not np.allclose(add, add.transpose(0, 2, 1)):
+            raise TrainingError(f'covariance must be {k} symmetric {d} x {d} finite matrices, '
+                                f'got shape {add.shape}')
+        if not add.any():
+            return self
+        kind, cov = self.covariance_type, np.array(self.covariances_, dtype=np.float64)
+        full = (cov if kind == 'full' else np.repeat(cov[None], k, axis=0) if kind == 'tied'
+                else np.eye(d) * cov[:, :, None] if kind == 'diag'
+                else np.eye(d) * cov[:, None, None])
+        return self._with_covariances(full + add, 'full')
+
     def with_block_inflated(self, features, factor: float) -> GaussianMixture:
         """The mixture with every component convolved with a zero-mean Gaussian whose
         covariance is ``factor - 1`` times the component's own covariance on ``features``

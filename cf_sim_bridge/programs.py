@@ -41,7 +41,15 @@ import numpy as np
 
 from cf_sim_bridge.labeller import VERTEX_TOLERANCE_M, cube_vertices, label_from_counts
 from cf_sim_bridge.scene import PLANE_NAMES, PLANE_NORMALS
-from cf_sim_bridge.tasks import Task, TaskError, Waypoint, program_settings, tilt_matrix
+from cf_sim_bridge.tasks import (
+    MAX_GAP_M,
+    MAX_PRESS_N,
+    Task,
+    TaskError,
+    Waypoint,
+    program_settings,
+    tilt_matrix,
+)
 
 #: the cube of the shipped scene (cf_sim_bridge.scene.SceneConfig.cube_side_m)
 DEFAULT_CUBE_SIDE_M = 0.07
@@ -224,6 +232,17 @@ def draw_program(task: Task, seed: int, overrides: dict | None = None,
         ff = {p: float(rng.uniform(*settings['force_scale'])) for p in w.press_n}
         g = float(rng.uniform(*settings['gap_scale']))
         gf = {p: g for p in w.gap_m}
+        for plane, f in w.press_n.items():
+            if f * ff[plane] > MAX_PRESS_N:
+                raise TaskError(f'{source}: waypoint {i} (cf {w.cf}): press on {plane} '
+                                f'{f:g} N x{ff[plane]:.3g} = {f * ff[plane]:.0f} N is more than '
+                                f'the arm presses with ({MAX_PRESS_N:g} N): lower the press or '
+                                'the force_scale')
+        for plane, gap in w.gap_m.items():
+            if gap * gf[plane] > MAX_GAP_M:
+                raise TaskError(f'{source}: waypoint {i} (cf {w.cf}): gap from {plane} '
+                                f'{gap:g} m x{g:.3g} = {gap * g:.3f} m leaves the arm\'s '
+                                f'workspace ({MAX_GAP_M:g} m): lower the gap or the gap_scale')
         force_factors.append(ff)
         gap_factors.append(gf)
         drawn.append(replace(w, press_n={p: f * ff[p] for p, f in w.press_n.items()},

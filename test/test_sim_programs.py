@@ -125,6 +125,20 @@ def test_a_draw_that_cannot_hold_its_cf_is_an_error_naming_the_waypoint():
         draw_program(task, 1, {'min_margin_m': 0.04, 'max_redraws': 3})
 
 
+def test_a_draw_beyond_what_the_arm_can_press_or_reach_is_an_error_naming_the_waypoint():
+    data = {'name': 'x', 'waypoints': [
+        {'cf': 'fs', 'gap_m': {'floor': 0.45, 'wall_x': 0.05, 'wall_y': 0.05},
+         'tilt_deg': [0, 0, 0], 'hold_s': 1.0},
+        {'cf': 'f-f', 'press_n': {'floor': 900}, 'move_s': 1.0, 'hold_s': 1.0}]}
+    task = parse_task(data, 'x.yaml')
+    with pytest.raises(TaskError, match=r'waypoint 1 \(cf f-f\): press on floor 900 N x1.2.* is '
+                                        r'more than the arm presses with \(1000 N\)'):
+        draw_program(task, 1, {'force_scale': [1.2, 1.3], 'gap_scale': [1.0, 1.05]})
+    with pytest.raises(TaskError, match=r"waypoint 0 \(cf fs\): gap from floor 0.45 m x1.2.* "
+                                        r"leaves the arm's workspace"):
+        draw_program(task, 1, {'force_scale': [0.7, 1.0], 'gap_scale': [1.2, 1.25]})
+
+
 @pytest.mark.parametrize('program, message', [
     ({'force_scale': [1.3, 0.7]}, r'force_scale must be a range'),
     ({'force_scale': [0.0, 1.3]}, r'force_scale'),

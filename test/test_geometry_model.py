@@ -109,3 +109,18 @@ def test_an_object_with_a_preset_that_cannot_use_it_is_refused(short_bag, tmp_pa
         status, _, err = run(['train', short_bag, '--out', tmp_path / 'm.npz', '--preset',
                               preset, '--object-sides', '0.07'], capsys)
         assert status != 0 and f'--preset {preset} does not use it' in err
+
+
+def test_the_shipped_object_file_and_the_demo_state_the_simulators_cube():
+    from pathlib import Path
+
+    from cf_recognition.cli.trainer import read_object_file
+    from cf_sim_bridge.demo import object_options
+    from cf_sim_bridge.scene import SceneConfig
+    side = SceneConfig().cube_side_m
+    shipped = read_object_file(Path(__file__).resolve().parent.parent / 'config' /
+                               'sim_object.yaml')
+    assert shipped == {'object_sides_m': (side, side, side),
+                       'tool_to_object': (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)}
+    options = object_options()
+    assert options[options.index('--object-sides') + 1] == f'{side:g}'

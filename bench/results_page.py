@@ -116,10 +116,10 @@ README_SUMMARIES = {
         (('default', '1'), ('default', '3'), ('--preset paper', '1'), ('--preset paper', '3'),
          ('single-Gaussian Bayes', '1'), ('SGB', '1'), ('SGB', '3'))),
     'summary-programs': Summary(
-        'study-programs-held-out', ('method', 'demos'),
+        'study-programs-held-out-2', ('method', 'demos'),
         (('default', '1'), ('paper', '1'), ('SGB', '1'), ('geometry', '1'), ('geometry', '3')),
         pivot='test', values=('CSR median %', 'CSR worst %'),
-        extra=(('worst CF on a program %', 'programs (held-out)', 'worst CF in a run %'),)),
+        extra=(('worst CF on a program %', 'programs (held-out-2)', 'worst CF in a run %'),)),
 }
 README = ROOT / 'README.md'
 

@@ -287,10 +287,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='the geometry recipe: standard deviation of the pose error at the '
                              "object's vertices that differs from one run to the next (m; "
                              'default 0: the distances are jittered by the pose resolution '
-                             'only); each plane\'s distances are widened by it as one shift. '
-                             f'For hand-guided demonstrations {GUIDED_POSE_OFFSET_STD_M:g}, the '
-                             "simulated robot's spread between hand-guided runs "
-                             '(bench/pose_offset.py)')
+                             'only); each plane\'s distances are widened by it as one shift '
+                             f"(the simulated robot's spread between hand-guided runs is "
+                             f'{GUIDED_POSE_OFFSET_STD_M:g}, bench/pose_offset.py; '
+                             'docs/training.md, "The run-to-run pose offset")')
     parser.add_argument('--pose-frame', choices=('auto', 'base', 'fixture'), default='auto',
                         help='pose features relative to the stand (fixture) or in the robot\'s '
                              'base frame (the paper); auto: fixture when the bags carry the '
@@ -720,14 +720,15 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
         print(f'contact CFs fitted with {ramp.share:g} times their samples as load-ramp '
               f'copies (--load-ramp; 0: none); {seen}', file=out)
     else:
-        print(f'no load-ramp copies (--load-ramp 0 or --preset paper); {seen}', file=out)
+        print(f'no load-ramp copies (--load-ramp 0, --preset paper or the geometry recipe); '
+              f'{seen}', file=out)
     if poses is not None and poses.spread:
         print(f'contact CFs (all but {clf.free_space_label_}) widened in pose: covariance '
               f'times 1 + {poses.spread:g} (--contact-pose-spread; 0: none)',
               file=out)
     else:
-        print('contact poses not widened (--contact-pose-spread 0 or --preset paper/geometry)',
-              file=out)
+        print('contact poses not widened (--contact-pose-spread 0, --preset paper or the '
+              'geometry recipe)', file=out)
     next_program = model.metadata.get('next_program_csr')
     if next_program is not None:
         lo, hi = model.metadata['next_program_force_scale']

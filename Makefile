@@ -17,7 +17,8 @@ EXECUTABLES := recognizer recorder lwr_sim cf-recognition
 # and keep DDS discovery on this machine unless the caller says otherwise.
 export AMENT_PREFIX_PATH := $(abspath $(VENV))$(if $(AMENT_PREFIX_PATH),:$(AMENT_PREFIX_PATH))
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
-PYTEST_ARGS ?=
+# the slowest tests are listed after every run, to keep the suite within its time budget
+PYTEST_ARGS ?= --durations=15
 DEMO_ARGS ?=
 
 .PHONY: venv lint test demo bench clean

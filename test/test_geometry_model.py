@@ -76,6 +76,11 @@ def test_a_stated_object_makes_the_geometry_recipe_the_default(short_bag, tmp_pa
     assert status == 0 and report['recipe'] == 'geometry' and report['preset'] is None
     assert report['pose_offset_std'] == 0 and report['next_program_csr'] is not None
     assert not any('no object geometry' in w for w in report['warnings'])
+    # the text report names the features the model has
+    status, out, _ = run(['train', short_bag, '--out', tmp_path / 'm2.npz', '--object',
+                          tmp_path / 'cube.yaml'], capsys)
+    assert status == 0 and 'contact-geometry features in the fixture frame' in out
+    assert 'pose features' not in out
 
 
 def test_without_an_object_train_keeps_the_default_and_warns_once(short_bag, tmp_path, capsys):

@@ -30,6 +30,7 @@ import numpy as np
 
 from cf_recognition.cli.argtypes import nonnegative_float, nonnegative_int
 from cf_recognition.cli.inputs import overlap_warnings, print_warnings
+from cf_recognition.core.contact_geometry import ContactGeometryExtractor
 from cf_recognition.core.mixture.gaussian import COVARIANCE_TYPES
 from cf_recognition.core.pairing import DEFAULT_MAX_POSE_AGE_S, PAIR_EXACT, PAIRING_MODES
 from cf_recognition.errors import CFRecognitionError, DatasetError
@@ -744,7 +745,10 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
     frame = model.extractor.pose_frame
     if frame == 'fixture':
         where = model.extractor.training_fixture
-        print('pose features in the fixture frame' + (
+        what = ('contact-geometry features' if isinstance(model.extractor,
+                                                           ContactGeometryExtractor)
+                else 'pose features')
+        print(f'{what} in the fixture frame' + (
             f' (trained on the stand at {", ".join(f"{v:.4f}" for v in where.values)})'
             if where else ' (trained on several stand poses)'), file=out)
     print(f'model {model.model_id} written to {model_path}'

@@ -112,7 +112,8 @@ class Summary:
 #: README block name -> what it shows
 README_SUMMARIES = {
     'summary-repeats': Summary(
-        'study-generalization-seed2000-2100-2200-2300', ('train', 'demos'),
+        'study-generalization-seed2000-2100-2200-2300-methods-default-preset-paper-'
+        'single-Gaussian-Bayes-SGB', ('train', 'demos'),
         (('default', '1'), ('default', '3'), ('--preset paper', '1'), ('--preset paper', '3'),
          ('single-Gaussian Bayes', '1'), ('SGB', '1'), ('SGB', '3'))),
     'summary-programs': Summary(

@@ -133,6 +133,7 @@ class RecognitionPipeline:
         self._log_likelihoods_one = classifier.log_likelihoods_one
         self._thresholds = _thresholds(classifier, len(self.labels)) if reject_unknown \
             else None
+        self._threshold_list = None if self._thresholds is None else self._thresholds.tolist()
         #: samples held ``unknown`` after each change of the winner (0: none)
         self.switch_hold = _switch_hold(classifier) if reject_unknown else 0
         self._hold = SwitchHold(self.switch_hold) if self.switch_hold else None
@@ -177,12 +178,15 @@ class RecognitionPipeline:
             log_post = self.smoother.update(log_likelihood, elapsed_s=elapsed_s).tolist()
         self.log_likelihood = log_likelihood
         self.log_posterior = log_post
-        decided = decide(log_likelihood, self._log_prior, self._thresholds, log_post)[0]
-        if self._hold is not None:
-            best = max(log_post)
-            if self._hold.update(-1 if best == -math.inf else log_post.index(best)):
-                return UNKNOWN
-        return str(self._label_array[decided])
+        # decide()'s rule on one sample, in plain floats: no array per sample
+        best = max(log_post)
+        winner = log_post.index(best)
+        held = self._hold is not None and self._hold.update(-1 if best == -math.inf else winner)
+        thresholds = self._threshold_list
+        if held or top == -math.inf or (
+                thresholds is not None and all(a < t for a, t in zip(ll, thresholds))):
+            return UNKNOWN
+        return self.labels[winner]
 
     def use_fixture(self, fixture) -> None:
         """Take poses relative to ``fixture`` (a FixturePose) from the next :meth:`step` on.

@@ -184,7 +184,7 @@ def held_out_fit(wrench: np.ndarray, starts: np.ndarray, ends: np.ndarray,
     CF a segment is cannot be told this way (:func:`plane_fit`, :func:`geometry_fit` and the
     model judge that).
     """
-    from cf_recognition.cli.trainer import DEFAULT_WRENCH_BIAS_STD
+    from cf_recognition.training.recipe import DEFAULT_WRENCH_BIAS_STD
 
     load = contact_load(wrench)
     absolute = np.log1p(CONTACT_FORCE_STDS * float(np.linalg.norm(DEFAULT_WRENCH_BIAS_STD[:3])))
